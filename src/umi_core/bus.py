@@ -1,0 +1,264 @@
+"""The typed layer over Zenoh: publishers and subscribers built only from the stream registry.
+
+- A publisher sets the Zenoh encoding to ``application/protobuf;<schema>``, fills the header (sent_ns, seq,
+  source, host), refuses a message of the wrong type (TypeError: a programming error) and refuses, counts and
+  logs one with a non-finite float (returns False).
+- A subscriber drops samples of the wrong schema, undecodable payloads and non-finite messages: counted per
+  reason, logged at most once per second, never raised into the caller. It keeps per-stream statistics (rate,
+  clock-corrected latency, losses) and the latest good message.
+- Latency injection (netem) is applied on the publishing side.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
+
+import zenoh
+from google.protobuf.message import DecodeError, Message
+
+from umi_core import streams as registry
+from umi_core.checks import finite_check
+from umi_core.clock import ClockSync, default_host_id, now_ns
+from umi_core.logutil import RateLimitedLog
+from umi_core.netem import Netem, NetemLink
+from umi_core.stats import StreamStatsTracker
+
+log = logging.getLogger(__name__)
+_rl = RateLimitedLog(log)
+
+M = TypeVar("M", bound=Message)
+
+_PRIORITY = {p: getattr(zenoh.Priority, p.value) for p in registry.Priority}
+_CONGESTION = {"drop": zenoh.CongestionControl.DROP, "block": zenoh.CongestionControl.BLOCK}
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+# Drop reasons, as counted and reported.
+WRONG_SCHEMA = "wrong_schema"
+UNDECODABLE = "undecodable"
+NON_FINITE = "non_finite"
+CALLBACK_ERROR = "callback_error"
+
+
+def zenoh_config(
+    mode: str = "peer",
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    multicast_scouting: bool = False,
+    extra: dict[str, Any] | None = None,
+) -> zenoh.Config:
+    """A Zenoh config from the few settings our compose files carry (extra: raw json5 paths -> values)."""
+    import json
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    if connect is not None:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    for path, value in (extra or {}).items():
+        conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+class Publisher(Generic[M]):
+    def __init__(self, bus: Bus, stream: registry.Stream, key: str):
+        self.stream = stream
+        self.key = key
+        self._bus = bus
+        self._msg_type = stream.msg_type
+        self._check = finite_check(stream.msg_type.DESCRIPTOR)
+        self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
+        self._encoding = zenoh.Encoding(stream.encoding)
+        qos = stream.qos
+        self._zpub = bus.session.declare_publisher(
+            key,
+            encoding=self._encoding,
+            congestion_control=_CONGESTION[qos.congestion],
+            priority=_PRIORITY[qos.priority],
+            express=qos.express,
+            reliability=zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT,
+        )
+        rule = bus.netem.rule_for(key)
+        self._netem: NetemLink | None = bus.netem.link(rule) if rule else None
+        self.seq = 0
+        self.sent = 0
+        self.rejected = 0
+
+    def publish(self, msg: M, stamp_ns: int | None = None) -> bool:
+        """Fill the header and send. Returns False (counted, logged) if the message is not finite."""
+        if type(msg) is not self._msg_type:
+            raise TypeError(
+                f"stream {self.stream.name!r} carries {self.stream.schema}, not {type(msg).__name__}"
+            )
+        if self._has_header:
+            header = msg.header
+            self.seq += 1
+            header.seq = self.seq
+            header.sent_ns = now_ns()
+            header.source = self._bus.source
+            header.host = self._bus.host
+            if stamp_ns is not None:
+                header.stamp_ns = stamp_ns
+            elif not header.stamp_ns:
+                header.stamp_ns = header.sent_ns
+        if self._check is not None and not self._check(msg):
+            self.rejected += 1
+            _rl.warning(f"reject:{self.key}", "refused to publish a non-finite %s on %s", self.stream.schema, self.key)
+            return False
+        payload = msg.SerializeToString()
+        if self._netem is None:
+            self._zpub.put(payload)
+        else:
+            self._netem.send(lambda: self._zpub.put(payload))
+        self.sent += 1
+        return True
+
+    def close(self) -> None:
+        self._zpub.undeclare()
+
+
+class Subscriber(Generic[M]):
+    def __init__(
+        self,
+        bus: Bus,
+        stream: registry.Stream,
+        key: str,
+        callback: Callable[[M], None] | None,
+    ):
+        self.stream = stream
+        self.key = key
+        self.stats = StreamStatsTracker(key)
+        self._bus = bus
+        self._msg_type = stream.msg_type
+        self._encoding = stream.encoding
+        self._check = finite_check(stream.msg_type.DESCRIPTOR)
+        self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
+        self._callback = callback
+        self._latest: M | None = None
+        self._cv = threading.Condition()
+        self._zsub = bus.session.declare_subscriber(key, self._on_sample)
+
+    @property
+    def latest(self) -> M | None:
+        """The last good message (or None); reading it never blocks on the network."""
+        return self._latest
+
+    def wait(self, timeout_s: float, after_received: int | None = None) -> M | None:
+        """Block until a good message arrives (beyond ``after_received`` good ones, default: any new one)."""
+        target = (self.stats.received if after_received is None else after_received) + 1
+        with self._cv:
+            self._cv.wait_for(lambda: self.stats.received >= target, timeout_s)
+        return self._latest if self.stats.received >= target else None
+
+    def _drop(self, reason: str, detail: str) -> None:
+        self.stats.on_drop(reason)
+        _rl.warning(f"{reason}:{self.key}", "dropped a sample on %s: %s", self.key, detail)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        receive_ns = now_ns()
+        try:
+            encoding = str(sample.encoding)
+            if encoding != self._encoding:
+                self._drop(WRONG_SCHEMA, f"encoding {encoding!r}, expected {self._encoding!r}")
+                return
+            msg = self._msg_type()
+            try:
+                msg.ParseFromString(sample.payload.to_bytes())
+            except DecodeError as exc:
+                self._drop(UNDECODABLE, f"not a valid {self.stream.schema} ({exc})")
+                return
+            if self._check is not None and not self._check(msg):
+                self._drop(NON_FINITE, f"a {self.stream.schema} with a NaN or infinite value")
+                return
+            if self._has_header:
+                header = msg.header
+                self.stats.on_message(header, receive_ns, self._bus.clock.offset_ns(header.host))
+            else:
+                self.stats.received += 1
+            self._latest = msg
+            with self._cv:
+                self._cv.notify_all()
+            if self._callback is not None:
+                try:
+                    self._callback(msg)
+                except Exception:
+                    self.stats.on_drop(CALLBACK_ERROR)
+                    log.exception("callback for %s raised; the subscription goes on", self.key)
+        except Exception:  # never let anything escape into Zenoh's thread
+            self.stats.on_drop(CALLBACK_ERROR)
+            log.exception("unexpected error handling a sample on %s", self.key)
+
+    def close(self) -> None:
+        self._zsub.undeclare()
+
+
+class Bus:
+    """One Zenoh session of one process, with its typed publishers/subscribers, clock sync and netem rules."""
+
+    def __init__(
+        self,
+        config: zenoh.Config | None = None,
+        *,
+        robot: str = "go2",
+        source: str | None = None,
+        host: str | None = None,
+        netem: Netem | None = None,
+    ):
+        self.robot = robot
+        self.source = source or os.path.basename(os.sys.argv[0]) or "umi"
+        self.host = host or default_host_id()
+        self.netem = netem if netem is not None else Netem.from_env()
+        self.session = zenoh.open(config if config is not None else zenoh_config(connect=[DEFAULT_ENDPOINT]))
+        self.clock = ClockSync(self.session, self.host)
+        self.publishers: list[Publisher] = []
+        self.subscribers: list[Subscriber] = []
+
+    def _key(self, stream: registry.Stream, params: dict[str, str]) -> str:
+        params = {"robot": self.robot, **params}
+        if all(p in params for p in stream.params):
+            return stream.key(**params)
+        return stream.wildcard_key(**params)
+
+    def publisher(self, stream_name: str, **params: str) -> Publisher:
+        """Typed publisher for a registry stream (``name=`` for per-service / per-policy streams)."""
+        stream = registry.stream(stream_name)
+        pub = Publisher(self, stream, stream.key(**{"robot": self.robot, **params}))
+        self.publishers.append(pub)
+        return pub
+
+    def subscriber(self, stream_name: str, callback: Callable[[Any], None] | None = None, **params: str) -> Subscriber:
+        """Typed subscriber; parameters left out (or given as "*") match any value."""
+        stream = registry.stream(stream_name)
+        sub = Subscriber(self, stream, self._key(stream, params), callback)
+        self.subscribers.append(sub)
+        return sub
+
+    @property
+    def dropped(self) -> int:
+        return sum(s.stats.snapshot().dropped_total for s in self.subscribers)
+
+    @property
+    def rejected(self) -> int:
+        return sum(p.rejected for p in self.publishers)
+
+    def close(self) -> None:
+        for entity in [*self.subscribers, *self.publishers]:
+            try:
+                entity.close()
+            except Exception:
+                pass
+        self.clock.close()
+        self.netem.close()
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

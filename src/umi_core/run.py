@@ -1,0 +1,80 @@
+"""Run one service of a compose file in this process: ``python -m umi_core.run COMPOSE SERVICE [--set P=V]``.
+
+The launcher starts every service this way; a person can too, e.g. to run one service under a debugger.
+Exit codes: 0 clean stop, 78 configuration error (the launcher does not restart it), 1 crash.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+
+from umi_core.compose import Compose, ComposeError, import_service_class, load, service_config
+from umi_core.logutil import setup_logging
+
+EXIT_CONFIG = 78  # EX_CONFIG from sysexits.h
+
+log = logging.getLogger("umi.run")
+
+
+def bus_for(compose: Compose, host: str, source: str):
+    """The Bus of one process on ``host`` of ``compose``: its network section, its netem rules (+ $UMI_NETEM)."""
+    from umi_core.bus import Bus, zenoh_config
+    from umi_core.netem import Netem
+
+    net = compose.network.hosts[host]
+    config = zenoh_config(
+        mode=net.mode,
+        connect=net.connect,
+        listen=net.listen,
+        multicast_scouting=compose.network.multicast_scouting,
+        extra=net.zenoh,
+    )
+    return Bus(config, robot=compose.robot, source=source, host=os.environ.get("UMI_HOST") or host,
+               netem=Netem.from_env(compose.netem))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m umi_core.run", description=__doc__.splitlines()[0])
+    parser.add_argument("compose")
+    parser.add_argument("service")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE.PARAM=VALUE")
+    args = parser.parse_args(argv)
+    setup_logging()
+    try:
+        compose = load(args.compose, args.overrides, check_params=False)
+        if args.service not in compose.services:
+            raise ComposeError(f"{args.compose} has no service {args.service!r} ({', '.join(compose.services)})")
+        cls = import_service_class(compose, args.service)
+        cfg = service_config(compose, args.service)
+    except ComposeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+
+    from umi_core.service import StatusReporter, install_signal_handlers
+
+    spec = compose.services[args.service]
+    bus = bus_for(compose, spec.host, source=args.service)
+    service = cls(args.service, cfg, bus)
+    install_signal_handlers(service)
+    reporter = StatusReporter(service)
+    reporter.start()
+    code = 0
+    try:
+        service.run()
+    except ComposeError as exc:  # e.g. a stream name found unknown in setup()
+        print(f"error: {exc}", file=sys.stderr)
+        code = EXIT_CONFIG
+    except Exception:
+        log.exception("service %s crashed", args.service)
+        code = 1
+    finally:
+        reporter.close()
+        bus.close()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,258 @@
+"""The one base of every service: config, Zenoh session, liveliness, 1 Hz status, a precise rate loop, clean stop.
+
+A service is a class with a pydantic ``Config`` and three hooks::
+
+    class Wbc(Service):
+        class Config(ServiceConfig):
+            rate_hz: float = 50.0
+
+        def setup(self):            # declare publishers/subscribers, load models
+            self.cmd = self.bus.publisher("joints/command")
+
+        def step(self, tick):       # called at Config.rate_hz on the monotonic clock (omit for event-driven)
+            ...
+
+It is started by the launcher (``umi up``) or by hand with ``python -m umi_core.run COMPOSE SERVICE``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from umi_core import msgs
+from umi_core.bus import Bus
+from umi_core.logutil import RateLimitedLog
+from umi_core.streams import SERVICE_TOKEN
+
+State = msgs.ServiceStatus.State
+
+
+class ServiceConfig(BaseModel):
+    """Base of service configs: unknown parameters are an error, not silently ignored."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    # Main loop rate; None = the service is driven by its subscriptions only.
+    rate_hz: float | None = None
+
+
+@dataclass
+class Tick:
+    index: int
+    deadline_s: float  # monotonic time this tick was due
+    now_s: float  # monotonic time it actually started
+    lateness_s: float
+
+
+def _reduce_timer_slack() -> None:
+    # Linux coalesces timers by up to 50 us by default; a control loop wants its wake-ups on time.
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(29, 10_000, 0, 0, 0)  # PR_SET_TIMERSLACK = 29, value in ns
+    except (OSError, AttributeError):
+        pass
+
+
+class RateLoop:
+    """Absolute deadlines on the monotonic clock (no drift); a tick more than a period late is an overrun and
+    the missed ticks are skipped rather than bunched up."""
+
+    def __init__(self, rate_hz: float, window: int = 1024):
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        _reduce_timer_slack()
+        self.period_s = 1.0 / rate_hz
+        self.rate_hz = rate_hz
+        self._start = time.monotonic()
+        self._next_index = 0
+        self.overruns = 0
+        self._lateness = np.zeros(window)
+        self._ticks = np.zeros(window)
+        self._n = 0
+
+    def wait(self, stop: threading.Event | None = None) -> Tick | None:
+        """Sleep until the next deadline; returns None if ``stop`` was set meanwhile."""
+        deadline = self._start + self._next_index * self.period_s
+        now = time.monotonic()
+        if now - deadline > self.period_s:
+            missed = int((now - deadline) / self.period_s)
+            self.overruns += 1
+            self._next_index += missed
+            deadline = self._start + self._next_index * self.period_s
+        remaining = deadline - time.monotonic()
+        if remaining > 0:
+            if stop is not None:
+                if stop.wait(remaining):
+                    return None
+            else:
+                time.sleep(remaining)
+        now = time.monotonic()
+        i = self._n % len(self._lateness)
+        self._lateness[i] = now - deadline
+        self._ticks[i] = now
+        self._n += 1
+        tick = Tick(self._next_index, deadline, now, now - deadline)
+        self._next_index += 1
+        return tick
+
+    def stats(self) -> tuple[float, float, float]:
+        """(measured rate Hz over the last second, lateness p50 ms, lateness p99 ms)."""
+        n = min(self._n, len(self._lateness))
+        if n == 0:
+            return 0.0, 0.0, 0.0
+        now = time.monotonic()
+        ticks = self._ticks[:n]
+        rate = float(np.count_nonzero(ticks > now - 1.0))
+        lateness_ms = self._lateness[:n] * 1e3
+        return rate, float(np.percentile(lateness_ms, 50)), float(np.percentile(lateness_ms, 99))
+
+
+class Service:
+    """Subclass this; see the module doc."""
+
+    Config: ClassVar[type[ServiceConfig]] = ServiceConfig
+
+    def __init__(self, name: str, cfg: ServiceConfig, bus: Bus):
+        self.name = name
+        self.cfg = cfg
+        self.bus = bus
+        self.log = logging.getLogger(name)
+        self.stop_event = threading.Event()
+        self.state = State.STATE_STARTING
+        self.last_event = ""
+        self._events = RateLimitedLog(self.log, interval_s=10.0)
+        self.loop: RateLoop | None = None
+
+    # --- hooks -------------------------------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare publishers and subscribers, load what the service needs."""
+
+    def step(self, tick: Tick) -> None:
+        """One iteration of the main loop (only called when Config.rate_hz is set)."""
+
+    def teardown(self) -> None:
+        """Release what setup() took. Publishers/subscribers and the session are closed by the runtime."""
+
+    def metrics(self) -> dict[str, float]:
+        """Service-specific numbers for the status message."""
+        return {}
+
+    # --- helpers -----------------------------------------------------------------------------------------------
+    def event(self, text: str) -> None:
+        """Record a noteworthy event: shown in the status, logged (at most once per 10 s per text)."""
+        self.last_event = text
+        self._events.warning(text, "%s", text)
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    # --- runtime -----------------------------------------------------------------------------------------------
+    def run(self) -> None:
+        """setup, loop until stopped, teardown (the runtime in umi_core.run calls this)."""
+        self.setup()
+        self.state = State.STATE_RUNNING
+        try:
+            if self.cfg.rate_hz:
+                self.loop = RateLoop(self.cfg.rate_hz)
+                while not self.stop_event.is_set():
+                    tick = self.loop.wait(self.stop_event)
+                    if tick is None:
+                        break
+                    self.step(tick)
+            else:
+                self.stop_event.wait()
+        finally:
+            self.state = State.STATE_STOPPING
+            self.teardown()
+
+
+class StatusReporter:
+    """Liveliness token + ServiceStatus at 1 Hz on umi/<robot>/svc/<name>/status, also answered on query."""
+
+    def __init__(self, service: Service, period_s: float = 1.0):
+        self._svc = service
+        self._bus = service.bus
+        self._period_s = period_s
+        self._started = time.monotonic()
+        self._token = self._bus.session.liveliness().declare_token(
+            SERVICE_TOKEN.format(robot=self._bus.robot, name=service.name)
+        )
+        self._pub = self._bus.publisher("svc/status", name=service.name)
+        self._latest: bytes = b""
+        self._queryable = self._bus.session.declare_queryable(self._pub.key, self._on_query)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="umi-status", daemon=True)
+
+    def start(self) -> None:
+        self._publish()
+        self._thread.start()
+
+    def build(self) -> msgs.ServiceStatus:
+        svc = self._svc
+        status = msgs.ServiceStatus(
+            name=svc.name, host=self._bus.host, pid=os.getpid(), state=svc.state,
+            uptime_s=time.monotonic() - self._started, last_event=svc.last_event,
+        )
+        if svc.loop is not None:
+            rate, p50, p99 = svc.loop.stats()
+            status.target_rate_hz = svc.loop.rate_hz
+            status.loop_rate_hz = rate
+            status.period_jitter_p50_ms = p50
+            status.period_jitter_p99_ms = p99
+            status.overruns = svc.loop.overruns
+        status.dropped = self._bus.dropped
+        status.rejected = self._bus.rejected
+        status.inputs.extend(s.stats.snapshot().to_proto() for s in self._bus.subscribers)
+        try:
+            for k, v in svc.metrics().items():
+                status.metrics[k] = float(v)
+        except Exception as exc:  # a broken metrics() must not take the status down
+            svc.event(f"metrics() failed: {exc}")
+        return status
+
+    def _publish(self) -> None:
+        status = self.build()
+        if self._pub.publish(status):
+            self._latest = status.SerializeToString()
+
+    def _on_query(self, query) -> None:
+        if self._latest:
+            query.reply(self._pub.key, self._latest, encoding=self._pub.stream.encoding)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period_s):
+            try:
+                self._publish()
+            except Exception as exc:  # the session may be closing
+                self._svc.log.debug("status publish failed: %s", exc)
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self._publish()  # last word: STOPPING
+        except Exception:
+            pass
+        for entity in (self._queryable, self._token):
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
+
+
+def install_signal_handlers(service: Service) -> None:
+    def _handler(signum, _frame):
+        service.log.info("received %s, stopping", signal.Signals(signum).name)
+        service.stop()
+
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)

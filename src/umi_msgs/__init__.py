@@ -1,0 +1,1 @@
+"""Generated from proto/ by umi_core.protogen; do not edit."""
