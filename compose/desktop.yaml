@@ -1,0 +1,25 @@
+# The GPU desktop: diffusion policy servers, connecting to the router on the robot (compose/robot.yaml).
+#
+# Start on the desktop:  umi up compose/desktop.yaml --host desktop
+name: desktop
+robot: go2
+
+network:
+  multicast_scouting: false
+  hosts:
+    desktop:
+      mode: peer
+      connect: [tcp/go2-jetson.local:7447]  # the robot's router; set to the robot's address on your network
+      listen: [tcp/0.0.0.0:0]
+
+netem: []
+
+# The policy servers are added by the policy-server issue; the recorder keeps what the desktop sees.
+services:
+  recorder:
+    host: desktop
+    run: umi_core.record:RecorderService
+    restart: on-failure
+    params:
+      output: .umi/recordings/desktop-{time}.mcap
+      streams: [camera/wrist, ee/state, ee/trajectory, policy/info]
