@@ -21,7 +21,7 @@ import zenoh
 from google.protobuf.message import DecodeError, Message
 
 from umi_core import streams as registry
-from umi_core.checks import finite_check
+from umi_core.checks import finite_check, is_finite_wire
 from umi_core.clock import ClockSync, default_host_id, now_ns
 from umi_core.logutil import RateLimitedLog
 from umi_core.netem import Netem, NetemLink
@@ -107,11 +107,11 @@ class Publisher(Generic[M]):
                 header.stamp_ns = stamp_ns
             elif not header.stamp_ns:
                 header.stamp_ns = header.sent_ns
-        if self._check is not None and not self._check(msg):
+        payload = msg.SerializeToString()
+        if not is_finite_wire(msg, payload, self._check):
             self.rejected += 1
             _rl.warning(f"reject:{self.key}", "refused to publish a non-finite %s on %s", self.stream.schema, self.key)
             return False
-        payload = msg.SerializeToString()
         if self._netem is None:
             self._zpub.put(payload)
         else:
@@ -168,12 +168,13 @@ class Subscriber(Generic[M]):
                 self._drop(WRONG_SCHEMA, f"encoding {encoding!r}, expected {self._encoding!r}")
                 return
             msg = self._msg_type()
+            payload = sample.payload.to_bytes()
             try:
-                msg.ParseFromString(sample.payload.to_bytes())
+                msg.ParseFromString(payload)
             except DecodeError as exc:
                 self._drop(UNDECODABLE, f"not a valid {self.stream.schema} ({exc})")
                 return
-            if self._check is not None and not self._check(msg):
+            if not is_finite_wire(msg, payload, self._check):
                 self._drop(NON_FINITE, f"a {self.stream.schema} with a NaN or infinite value")
                 return
             if self._has_header:

@@ -20,9 +20,9 @@ _cache: dict[str, Check | None] = {}
 
 
 def _all_finite(values: Iterable[float]) -> bool:
-    # sum() runs in C; one NaN or inf makes the sum non-finite. Finite values that overflow the sum (> 1e308)
-    # are rejected too, which is what we want for physical quantities.
-    return math.isfinite(sum(values))
+    # sum() runs in C; one NaN or inf makes the sum non-finite. Only when it is (or huge finite values overflow
+    # it) do we look at the values one by one.
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
 def _is_repeated(field: FieldDescriptor) -> bool:
@@ -69,6 +69,28 @@ def finite_check(descriptor: Descriptor) -> Check | None:
         else:
             _cache[key] = lambda m: all(c(m) for c in checks)
     return _cache[key]
+
+
+# A non-finite IEEE-754 double has all exponent bits set: in its little-endian wire bytes (protobuf's fixed64)
+# the last byte is 0x7F or 0xFF and the one before has its top bit set; a float (fixed32) likewise. A payload
+# with no such byte pair anywhere cannot hold a non-finite value, whatever its layout. The scan runs in C
+# (about 1 us for a JointState) where walking the decoded fields costs ~20 us, so the walk runs only for the
+# few payloads where the pair appears by chance (e.g. inside a varint timestamp).
+def payload_may_be_non_finite(payload: bytes) -> bool:
+    for last_byte in (0x7F, 0xFF):
+        i = payload.find(last_byte, 1)  # memchr: fast, and such bytes are rare in physical data
+        while i != -1:
+            if payload[i - 1] & 0x80:
+                return True
+            i = payload.find(last_byte, i + 1)
+    return False
+
+
+def is_finite_wire(msg: Message, payload: bytes, check: Check | None) -> bool:
+    """Finiteness of ``msg`` whose serialised form is ``payload``: the byte scan first, the field walk if needed."""
+    if check is None or not payload_may_be_non_finite(payload):
+        return True
+    return check(msg)
 
 
 def is_finite(msg: Message) -> bool:

@@ -13,6 +13,7 @@ import sys
 
 from umi_core.compose import Compose, ComposeError, import_service_class, load, service_config
 from umi_core.logutil import setup_logging
+from umi_core.streams import UnknownStreamError
 
 EXIT_CONFIG = 78  # EX_CONFIG from sysexits.h
 
@@ -64,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     try:
         service.run()
-    except ComposeError as exc:  # e.g. a stream name found unknown in setup()
+    except (ComposeError, UnknownStreamError) as exc:  # e.g. a stream name found unknown in setup()
         print(f"error: {exc}", file=sys.stderr)
         code = EXIT_CONFIG
     except Exception:

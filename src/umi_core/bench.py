@@ -1,0 +1,174 @@
+"""``umi bench bus``: round trip of a JointState-size message, typed layer vs raw zenoh-python, side by side.
+
+Two processes on loopback with the same session config (peer mode, the pong process listens, the ping
+process connects). The ping process sends, the pong process echoes from its subscriber callback, the ping
+process times the round trip. Typed and raw rounds alternate in blocks within one run, so both see the same
+machine load. The typed path does everything a service's traffic does: header fill, finiteness check and
+serialisation on publish; schema check, decoding, finiteness check, statistics and clock-offset lookup on
+receive; in both directions.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import zenoh
+
+from umi_core import msgs
+from umi_core.bus import Bus, zenoh_config
+from umi_core.streams import CONTROL
+
+PING_ROBOT, PONG_ROBOT = "bench-ping", "bench-pong"
+RAW_PING_KEY, RAW_PONG_KEY = f"umi/{PING_ROBOT}/raw", f"umi/{PONG_ROBOT}/raw"
+
+
+def joint_state_sample() -> msgs.JointState:
+    """A JointState as the robot publishes it: 18 joints, IMU, 4 feet."""
+    m = msgs.JointState(joint_order_crc32=0x12345678, gripper_width_m=0.05)
+    m.position_rad.extend(np.linspace(-1.5, 1.5, 18).tolist())
+    m.velocity_radps.extend(np.linspace(-3.0, 3.0, 18).tolist())
+    m.effort_nm.extend(np.linspace(-20.0, 20.0, 18).tolist())
+    m.imu.orientation.w = 1.0
+    m.imu.angular_velocity_radps.x = 0.01
+    m.imu.linear_acceleration_mps2.z = 9.81
+    m.foot_contact.extend([True, True, False, True])
+    m.foot_force_n.extend([40.0, 41.0, 0.0, 39.5])
+    m.header.stamp_ns = time.time_ns()
+    return m
+
+
+def _raw_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    # The same QoS as the typed joints/state publisher, so only the typed layer differs.
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=getattr(zenoh.Priority, CONTROL.priority.value),
+        express=CONTROL.express,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
+
+
+def pong(listen: str) -> None:
+    """Echo server (run in its own process): typed echo and raw echo on separate keys."""
+    bus = Bus(zenoh_config(mode="peer", listen=[listen]), robot=PONG_ROBOT, source="bench-pong")
+    typed_out = bus.publisher("joints/state")
+    raw_out = _raw_publisher(bus.session, RAW_PONG_KEY)
+    bus.subscriber("joints/state", callback=typed_out.publish, robot=PING_ROBOT)
+    raw_in = bus.session.declare_subscriber(RAW_PING_KEY, lambda s: raw_out.put(s.payload))
+    print("ready", flush=True)
+    sys.stdin.read()  # until the parent closes our stdin
+    raw_in.undeclare()
+    bus.close()
+
+
+@dataclass
+class BusBenchResult:
+    typed_p50_us: float
+    typed_p99_us: float
+    raw_p50_us: float
+    raw_p99_us: float
+    ratio_p50: float
+    ratio_p99: float
+    rounds_each: int
+    message_bytes: int
+
+
+def run_bus_bench(rounds: int = 2000, block: int = 100, warmup: int = 200, port: int | None = None,
+                  progress=None) -> BusBenchResult:
+    port = port or _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    child = subprocess.Popen(
+        [sys.executable, "-m", "umi_core.bench", "pong", endpoint],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env={**os.environ, "UMI_NETEM": ""},
+    )
+    try:
+        if child.stdout.readline().strip() != "ready":
+            raise RuntimeError("the pong process of the benchmark did not start")
+        bus = Bus(zenoh_config(mode="peer", connect=[endpoint]), robot=PING_ROBOT, source="bench-ping")
+        try:
+            return _ping(bus, rounds, block, warmup, progress)
+        finally:
+            bus.close()
+    finally:
+        child.stdin.close()
+        try:
+            child.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+
+
+def _ping(bus: Bus, rounds: int, block: int, warmup: int, progress) -> BusBenchResult:
+    got = threading.Event()
+    typed_out = bus.publisher("joints/state")
+    bus.subscriber("joints/state", callback=lambda _m: got.set(), robot=PONG_ROBOT)
+    raw_out = _raw_publisher(bus.session, RAW_PING_KEY)
+    raw_in = bus.session.declare_subscriber(RAW_PONG_KEY, lambda _s: got.set())
+    msg = joint_state_sample()
+    typed_out.publish(msg)  # fills the header, so the raw payload below has the typed message's exact size
+    payload = msg.SerializeToString()
+
+    def round_trip(typed: bool) -> float | None:
+        got.clear()
+        t0 = time.perf_counter_ns()
+        if typed:
+            typed_out.publish(msg)
+        else:
+            raw_out.put(payload)
+        if not got.wait(1.0):
+            return None
+        return (time.perf_counter_ns() - t0) / 1e3
+
+    # Wait until both echo paths answer (discovery between the two sessions takes a moment).
+    deadline = time.monotonic() + 10.0
+    while round_trip(True) is None or round_trip(False) is None:
+        if time.monotonic() > deadline:
+            raise RuntimeError("no echo from the pong process within 10 s")
+    for i in range(warmup):
+        round_trip(i % 2 == 0)
+    typed_us: list[float] = []
+    raw_us: list[float] = []
+    for b in range(0, rounds, block):
+        n = min(block, rounds - b)
+        # Alternate which path goes first in each block pair, so neither always follows the other.
+        order = (True, False) if (b // block) % 2 == 0 else (False, True)
+        for typed in order:
+            out = typed_us if typed else raw_us
+            for _ in range(n):
+                rtt = round_trip(typed)
+                if rtt is not None:
+                    out.append(rtt)
+        if progress is not None:
+            progress(b + n, rounds)
+    raw_in.undeclare()
+    t, r = np.asarray(typed_us), np.asarray(raw_us)
+    tp50, tp99, rp50, rp99 = (float(np.percentile(x, q)) for x in (t, r) for q in (50, 99))
+    return BusBenchResult(
+        typed_p50_us=tp50, typed_p99_us=tp99, raw_p50_us=rp50, raw_p99_us=rp99,
+        ratio_p50=tp50 / rp50, ratio_p99=tp99 / rp99, rounds_each=min(len(t), len(r)),
+        message_bytes=len(payload),
+    )
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "pong":
+        pong(sys.argv[2])
+    else:
+        print("usage: python -m umi_core.bench pong ENDPOINT  (started by `umi bench bus`)", file=sys.stderr)
+        sys.exit(2)
+
+
+__all__ = ["BusBenchResult", "asdict", "run_bus_bench"]
