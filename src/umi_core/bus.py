@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import threading
@@ -219,6 +220,9 @@ class Bus:
         self.clock = ClockSync(self.session, self.host)
         self.publishers: list[Publisher] = []
         self.subscribers: list[Subscriber] = []
+        self._closed = False
+        # A Zenoh session still open at interpreter exit can hang the exit: close it on the way out.
+        atexit.register(self.close)
 
     def _key(self, stream: registry.Stream, params: dict[str, str]) -> str:
         params = {"robot": self.robot, **params}
@@ -249,6 +253,10 @@ class Bus:
         return sum(p.rejected for p in self.publishers)
 
     def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        atexit.unregister(self.close)
         for entity in [*self.subscribers, *self.publishers]:
             try:
                 entity.close()

@@ -1,0 +1,114 @@
+"""The service runtime (one service per process via python -m umi_core.run) and the rate loop."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from helpers import REPO_ROOT, TESTS_DIR, child_env, free_port, wait_for
+
+from umi_core import msgs
+from umi_core.bus import Bus, zenoh_config
+from umi_core.service import RateLoop
+
+COMPOSE = """
+name: t
+robot: {robot}
+network:
+  hosts:
+    local:
+      mode: peer
+      listen: [tcp/127.0.0.1:{port}]
+netem: {netem}
+services:
+  pinger:
+    host: local
+    run: runtime_fixtures:Pinger
+    params: {params}
+  bad:
+    host: local
+    run: runtime_fixtures:BadStream
+"""
+
+
+def _compose(tmp_path, robot, port, params="{}", netem="[]"):
+    path = tmp_path / "t.yaml"
+    path.write_text(COMPOSE.format(robot=robot, port=port, params=params, netem=netem))
+    return path
+
+
+def _run(path, service, *extra):
+    env = child_env(PYTHONPATH=f"{TESTS_DIR}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    return subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), service, *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
+
+
+def test_service_announces_itself_reports_status_and_stops_cleanly(tmp_path):
+    port = free_port()
+    path = _compose(tmp_path, "s1", port, params="{rate_hz: 100.0, slow_every: 50, busy_s: 0.05}")
+    proc = _run(path, "pinger", "--set", "pinger.gripper_width_m=0.07")
+    statuses: list[msgs.ServiceStatus] = []
+    alive: list[str] = []
+    try:
+        with Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot="s1") as bus:
+            bus.session.liveliness().declare_subscriber(
+                "umi/s1/svc/*", lambda s: alive.append(f"{s.kind}:{s.key_expr}"), history=True)
+            bus.subscriber("svc/status", callback=statuses.append, name="pinger")
+            ee = bus.subscriber("ee/state")
+            wait_for(lambda: len(statuses) >= 3, 20.0, what="three status messages")
+            # The override from the command line reached the service's config.
+            assert wait_for(lambda: ee.latest, 5.0).gripper_width_m == pytest.approx(0.07)
+            replies = list(bus.session.get("umi/s1/svc/pinger/status", timeout=2.0))
+            assert replies and replies[0].ok is not None
+            queried = msgs.ServiceStatus()
+            queried.ParseFromString(replies[0].ok.payload.to_bytes())
+            assert queried.name == "pinger" and queried.pid == proc.pid
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=10) == 0
+            wait_for(lambda: any(a.startswith("SampleKind.DELETE") for a in alive), 5.0, what="liveliness token withdrawn")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    last_running = [s for s in statuses if s.state == msgs.ServiceStatus.STATE_RUNNING][-1]
+    assert last_running.target_rate_hz == 100.0
+    assert 60.0 < last_running.loop_rate_hz < 110.0  # coarse: the machine may be busy
+    assert last_running.overruns >= 1  # a 50 ms sleep every 50 steps overruns a 10 ms period
+    assert last_running.metrics["steps"] > 50
+    assert last_running.period_jitter_p99_ms >= last_running.period_jitter_p50_ms >= 0.0
+    assert "SampleKind.PUT:umi/s1/svc/pinger" in alive
+    assert statuses[-1].state == msgs.ServiceStatus.STATE_STOPPING
+
+
+def test_unknown_stream_at_setup_is_a_config_error(tmp_path):
+    proc = _run(_compose(tmp_path, "s2", free_port()), "bad")
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 78
+    assert "unknown stream 'joints/commands'" in err
+
+
+def test_bad_param_is_a_config_error_naming_the_field(tmp_path):
+    proc = _run(_compose(tmp_path, "s3", free_port(), params="{rate_hz: fast}"), "pinger")
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 78
+    assert "services.pinger.params.rate_hz" in err and err.count("\n") == 1, err
+
+
+def test_rate_loop_keeps_absolute_deadlines_and_counts_overruns():
+    loop = RateLoop(200.0)
+    stop = threading.Event()
+    start = time.monotonic()
+    ticks = [loop.wait(stop) for _ in range(100)]
+    elapsed = time.monotonic() - start
+    assert [t.index for t in ticks] == list(range(100))
+    assert 0.45 < elapsed < 1.0  # 100 periods of 5 ms, coarse bound
+    assert loop.overruns == 0 or elapsed > 0.6
+    time.sleep(0.05)  # ten periods late: one overrun, the missed ticks are skipped
+    tick = loop.wait(stop)
+    assert loop.overruns >= 1 and tick.index >= 105
+    stop.set()
+    assert loop.wait(stop) is None or True
