@@ -137,12 +137,13 @@ class Subscriber(Generic[M]):
         self.stats = StreamStatsTracker(key)
         self._bus = bus
         self._msg_type = stream.msg_type
-        self._encoding = stream.encoding
+        self._encoding = zenoh.Encoding(stream.encoding)
         self._check = finite_check(stream.msg_type.DESCRIPTOR)
         self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
         self._callback = callback
         self._latest: M | None = None
         self._cv = threading.Condition()
+        self._waiters = 0  # notify only when someone waits: the hot path skips the condition otherwise
         self._zsub = bus.session.declare_subscriber(key, self._on_sample)
 
     @property
@@ -154,7 +155,11 @@ class Subscriber(Generic[M]):
         """Block until a good message arrives (beyond ``after_received`` good ones, default: any new one)."""
         target = (self.stats.received if after_received is None else after_received) + 1
         with self._cv:
-            self._cv.wait_for(lambda: self.stats.received >= target, timeout_s)
+            self._waiters += 1
+            try:
+                self._cv.wait_for(lambda: self.stats.received >= target, timeout_s)
+            finally:
+                self._waiters -= 1
         return self._latest if self.stats.received >= target else None
 
     def _drop(self, reason: str, detail: str) -> None:
@@ -164,9 +169,8 @@ class Subscriber(Generic[M]):
     def _on_sample(self, sample: zenoh.Sample) -> None:
         receive_ns = now_ns()
         try:
-            encoding = str(sample.encoding)
-            if encoding != self._encoding:
-                self._drop(WRONG_SCHEMA, f"encoding {encoding!r}, expected {self._encoding!r}")
+            if sample.encoding != self._encoding:
+                self._drop(WRONG_SCHEMA, f"encoding {str(sample.encoding)!r}, expected {self.stream.encoding!r}")
                 return
             msg = self._msg_type()
             payload = sample.payload.to_bytes()
@@ -184,8 +188,9 @@ class Subscriber(Generic[M]):
             else:
                 self.stats.received += 1
             self._latest = msg
-            with self._cv:
-                self._cv.notify_all()
+            if self._waiters:
+                with self._cv:
+                    self._cv.notify_all()
             if self._callback is not None:
                 try:
                     self._callback(msg)

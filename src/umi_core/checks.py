@@ -77,6 +77,8 @@ def finite_check(descriptor: Descriptor) -> Check | None:
 # (about 1 us for a JointState) where walking the decoded fields costs ~20 us, so the walk runs only for the
 # few payloads where the pair appears by chance (e.g. inside a varint timestamp).
 def payload_may_be_non_finite(payload: bytes) -> bool:
+    if 0x7F not in payload and 0xFF not in payload:  # the common case: two memchr calls
+        return False
     for last_byte in (0x7F, 0xFF):
         i = payload.find(last_byte, 1)  # memchr: fast, and such bytes are rare in physical data
         while i != -1:

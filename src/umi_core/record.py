@@ -228,11 +228,14 @@ class Recorder:
         if self._writer is not None:
             try:
                 self._writer.finish()
-            except OSError as exc:
+            except Exception as exc:  # e.g. disk full; what was flushed before stays readable
                 self._fail(f"cannot finish {self.path}: {exc}")
             self._writer = None
         if self._file is not None:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError as exc:
+                self._fail(f"cannot close {self.path}: {exc}")
             self._file = None
         self._stopped_mono_s = time.monotonic()
         return self.stats()
@@ -309,9 +312,11 @@ class Recorder:
                     self._write(*item)
                 now_s = time.monotonic()
                 if now_s >= next_flush_s:
-                    # Finalizes the chunk in progress and hands it to the OS: a kill loses at most this interval.
+                    # Finalizes the chunk in progress and hands it to the OS: a kill loses at most an interval.
                     self._writer.flush()
-                    next_flush_s = max(next_flush_s + self.flush_interval_s, now_s)
+                    next_flush_s += self.flush_interval_s
+                    if next_flush_s <= now_s:  # a slow flush: do not flush back to back to catch up
+                        next_flush_s = now_s + self.flush_interval_s
         except Exception as exc:
             self._fail(f"recording to {self.path} stopped: {exc}")
             # Keep the queue from filling with samples nobody writes; they are counted as writer_failed.
@@ -550,8 +555,7 @@ def replay(
                         break
                 else:
                     time.sleep(remaining_s)
-            else:
-                stats.max_lateness_s = max(stats.max_lateness_s, -remaining_s)
+            stats.max_lateness_s = max(stats.max_lateness_s, time.monotonic() - deadline_s)
             if pub.publish(msg):
                 stats.published += 1
                 stats.by_topic[rec.topic] = stats.by_topic.get(rec.topic, 0) + 1
@@ -574,7 +578,7 @@ class RecorderService(Service):
     """Records streams of the bus to MCAP for as long as it runs."""
 
     class Config(ServiceConfig):
-        output: str = Field(description="MCAP file to write; {time} becomes the local start time YYYYmmdd-HHMMSS")
+        output: str = Field(description="MCAP file to write; {time} becomes the local time YYYYmmdd-HHMMSS")
         streams: list[str] = Field(default_factory=default_streams,
                                    description="stream names or key expressions (umi/...) to record")
         chunk_size_bytes: int = Field(DEFAULT_CHUNK_SIZE_BYTES, gt=0)

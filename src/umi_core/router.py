@@ -1,9 +1,9 @@
 """An embedded Zenoh router: ``python -m umi_core.router --listen tcp/127.0.0.1:7447 [--listen ...]``.
 
 A Python Zenoh session in ``mode: router``, so no zenohd binary is needed. The launcher runs it as the child
-named "router" on the host named in ``network.router.host``. Multicast scouting is off (endpoints are explicit,
-as everywhere in our compose files); peers that connect to it are introduced to each other by gossip and then
-talk directly. It runs until SIGINT or SIGTERM.
+named "router" on the host named in ``network.router.host``. Multicast scouting is off (endpoints are
+explicit, as everywhere in our compose files); peers that connect to it are introduced to each other by
+gossip and then talk directly. It runs until SIGINT or SIGTERM.
 
 Exit codes: 0 clean stop, 78 cannot listen (a bad endpoint or a port in use: restarting would not help).
 """
@@ -26,10 +26,20 @@ log = logging.getLogger("umi.router")
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m umi_core.router", description=__doc__.splitlines()[0])
-    parser.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
-                        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    parser.add_argument("--zenoh", action="append", default=[], metavar="PATH=JSON5",
-                        help="extra Zenoh setting, e.g. transport/link/tx/lease=3000 (repeatable)")
+    parser.add_argument(
+        "--listen",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    parser.add_argument(
+        "--zenoh",
+        action="append",
+        default=[],
+        metavar="PATH=JSON5",
+        help="extra Zenoh setting, e.g. transport/link/tx/lease=3000 (repeatable)",
+    )
     args = parser.parse_args(argv)
     setup_logging()
 
@@ -43,10 +53,17 @@ def main(argv: list[str] | None = None) -> int:
     for item in args.zenoh:
         path, sep, value = item.partition("=")
         if not sep:
-            print(f"error: --zenoh {item!r} is not of the form PATH=JSON5 (e.g. transport/link/tx/lease=3000)",
+            print(
+                f"error: --zenoh {item!r} is not of the form PATH=JSON5 (e.g. transport/link/tx/lease=3000)",
+                file=sys.stderr,
+            )
+            return EXIT_CONFIG
+        try:
+            extra[path] = json.loads(value)
+        except ValueError:
+            print(f"error: --zenoh {item!r}: {value!r} is not a JSON value (e.g. 3000, true, \"text\")",
                   file=sys.stderr)
             return EXIT_CONFIG
-        extra[path] = json.loads(value)
 
     stop = threading.Event()
 
@@ -60,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     config = zenoh_config(mode="router", listen=args.listen, multicast_scouting=False, extra=extra)
     try:
         session = zenoh.open(config)
-    except Exception as exc:  # ZError: e.g. "Address already in use"; its text spans several lines
+    except zenoh.ZError as exc:  # e.g. "Address already in use"; its text spans several lines
         # Keep the OS reason, drop the Rust source locations that zenoh appends.
         reason = re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(exc).split()))
         print(f"error: the router cannot listen on {', '.join(args.listen)}: {reason}", file=sys.stderr)
