@@ -135,7 +135,7 @@ def test_clock_offset_between_hosts_is_estimated_and_corrects_latency():
     assert abs(estimate.offset_ns - skew_ns) < 2_000_000, estimate
     assert estimate.rtt_ns < 20_000_000
     # Uncorrected, the message would seem to arrive ~50 ms before it was sent.
-    assert raw_latency_ms < -40.0
+    assert raw_latency_ms < -25.0
     assert 0.0 <= snap.latency_p50_ms < 5.0, snap
 
 

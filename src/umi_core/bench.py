@@ -2,8 +2,9 @@
 
 Two processes on loopback with the same session config (peer mode, the pong process listens, the ping
 process connects). The ping process sends, the pong process echoes from its subscriber callback, the ping
-process times the round trip. Typed and raw rounds alternate in blocks within one run, so both see the same
-machine load. The typed path does everything a service's traffic does: header fill, finiteness check and
+process times the round trip. Typed and raw rounds alternate one by one within one run (in a shuffled order
+per pair), so both see the same machine load: on a shared 2-core VM the round trip drifts by several times
+over seconds, and only interleaving keeps that drift out of the ratio. The typed path does everything a service's traffic does: header fill, finiteness check and
 serialisation on publish; schema check, decoding, finiteness check, statistics and clock-offset lookup on
 receive; in both directions.
 """
@@ -11,6 +12,7 @@ receive; in both directions.
 from __future__ import annotations
 
 import os
+import random
 import subprocess
 import sys
 import threading
@@ -79,7 +81,7 @@ class BusBenchResult:
     message_bytes: int
 
 
-def run_bus_bench(rounds: int = 2000, block: int = 100, warmup: int = 200, port: int | None = None,
+def run_bus_bench(rounds: int = 2000, warmup: int = 200, port: int | None = None,
                   progress=None) -> BusBenchResult:
     port = port or _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -92,7 +94,7 @@ def run_bus_bench(rounds: int = 2000, block: int = 100, warmup: int = 200, port:
             raise RuntimeError("the pong process of the benchmark did not start")
         bus = Bus(zenoh_config(mode="peer", connect=[endpoint]), robot=PING_ROBOT, source="bench-ping")
         try:
-            return _ping(bus, rounds, block, warmup, progress)
+            return _ping(bus, rounds, warmup, progress)
         finally:
             bus.close()
     finally:
@@ -103,7 +105,7 @@ def run_bus_bench(rounds: int = 2000, block: int = 100, warmup: int = 200, port:
             child.kill()
 
 
-def _ping(bus: Bus, rounds: int, block: int, warmup: int, progress) -> BusBenchResult:
+def _ping(bus: Bus, rounds: int, warmup: int, progress) -> BusBenchResult:
     got = threading.Event()
     typed_out = bus.publisher("joints/state")
     bus.subscriber("joints/state", callback=lambda _m: got.set(), robot=PONG_ROBOT)
@@ -133,18 +135,15 @@ def _ping(bus: Bus, rounds: int, block: int, warmup: int, progress) -> BusBenchR
         round_trip(i % 2 == 0)
     typed_us: list[float] = []
     raw_us: list[float] = []
-    for b in range(0, rounds, block):
-        n = min(block, rounds - b)
-        # Alternate which path goes first in each block pair, so neither always follows the other.
-        order = (True, False) if (b // block) % 2 == 0 else (False, True)
-        for typed in order:
-            out = typed_us if typed else raw_us
-            for _ in range(n):
-                rtt = round_trip(typed)
-                if rtt is not None:
-                    out.append(rtt)
-        if progress is not None:
-            progress(b + n, rounds)
+    rng = random.Random(0)
+    for i in range(rounds):
+        typed_first = rng.random() < 0.5  # neither path always runs right after the other
+        for typed in (typed_first, not typed_first):
+            rtt = round_trip(typed)
+            if rtt is not None:
+                (typed_us if typed else raw_us).append(rtt)
+        if progress is not None and (i + 1) % 100 == 0:
+            progress(i + 1, rounds)
     raw_in.undeclare()
     t, r = np.asarray(typed_us), np.asarray(raw_us)
     tp50, tp99, rp50, rp99 = (float(np.percentile(x, q)) for x in (t, r) for q in (50, 99))

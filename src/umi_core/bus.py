@@ -15,6 +15,7 @@ import atexit
 import logging
 import os
 import threading
+from time import time_ns
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
@@ -23,7 +24,7 @@ from google.protobuf.message import DecodeError, Message
 
 from umi_core import streams as registry
 from umi_core.checks import finite_check, is_finite_wire
-from umi_core.clock import ClockSync, default_host_id, now_ns
+from umi_core.clock import SKEW_NS, ClockSync, default_host_id
 from umi_core.logutil import RateLimitedLog
 from umi_core.netem import Netem, NetemLink
 from umi_core.stats import StreamStatsTracker
@@ -85,6 +86,8 @@ class Publisher(Generic[M]):
             express=qos.express,
             reliability=zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT,
         )
+        self._source = bus.source
+        self._host = bus.host
         rule = bus.netem.rule_for(key)
         self._netem: NetemLink | None = bus.netem.link(rule) if rule else None
         self.seq = 0
@@ -99,17 +102,19 @@ class Publisher(Generic[M]):
             )
         if self._has_header:
             header = msg.header
-            self.seq += 1
-            header.seq = self.seq
-            header.sent_ns = now_ns()
-            header.source = self._bus.source
-            header.host = self._bus.host
+            self.seq = seq = self.seq + 1
+            sent_ns = time_ns() + SKEW_NS  # = clock.now_ns(), inlined on the hot path
+            header.seq = seq
+            header.sent_ns = sent_ns
+            header.source = self._source
+            header.host = self._host
             if stamp_ns is not None:
                 header.stamp_ns = stamp_ns
             elif not header.stamp_ns:
-                header.stamp_ns = header.sent_ns
+                header.stamp_ns = sent_ns
         payload = msg.SerializeToString()
-        if not is_finite_wire(msg, payload, self._check):
+        # Byte test inline: the common case (no 0x7F/0xFF byte at all) costs no function call.
+        if (0x7F in payload or 0xFF in payload) and not is_finite_wire(msg, payload, self._check):
             self.rejected += 1
             _rl.warning(f"reject:{self.key}", "refused to publish a non-finite %s on %s", self.stream.schema, self.key)
             return False
@@ -144,6 +149,8 @@ class Subscriber(Generic[M]):
         self._latest: M | None = None
         self._cv = threading.Condition()
         self._waiters = 0  # notify only when someone waits: the hot path skips the condition otherwise
+        self._clock = bus.clock
+        self._own_host = bus.host
         self._zsub = bus.session.declare_subscriber(key, self._on_sample)
 
     @property
@@ -167,24 +174,26 @@ class Subscriber(Generic[M]):
         _rl.warning(f"{reason}:{self.key}", "dropped a sample on %s: %s", self.key, detail)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        receive_ns = now_ns()
+        receive_ns = time_ns() + SKEW_NS  # = clock.now_ns(), inlined on the hot path
         try:
             if sample.encoding != self._encoding:
                 self._drop(WRONG_SCHEMA, f"encoding {str(sample.encoding)!r}, expected {self.stream.encoding!r}")
                 return
-            msg = self._msg_type()
             payload = sample.payload.to_bytes()
+            msg = self._msg_type()
             try:
                 msg.ParseFromString(payload)
             except DecodeError as exc:
                 self._drop(UNDECODABLE, f"not a valid {self.stream.schema} ({exc})")
                 return
-            if not is_finite_wire(msg, payload, self._check):
+            if (0x7F in payload or 0xFF in payload) and not is_finite_wire(msg, payload, self._check):
                 self._drop(NON_FINITE, f"a {self.stream.schema} with a NaN or infinite value")
                 return
             if self._has_header:
                 header = msg.header
-                self.stats.on_message(header, receive_ns, self._bus.clock.offset_ns(header.host))
+                host = header.host
+                offset_ns = 0 if host == self._own_host else self._clock.offset_ns(host)
+                self.stats.on_message(header, receive_ns, offset_ns)
             else:
                 self.stats.received += 1
             self._latest = msg

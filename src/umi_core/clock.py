@@ -24,12 +24,12 @@ log = logging.getLogger(__name__)
 
 # Test hook: a process can pretend its host's wall clock is off by this much, to exercise the estimator on one
 # machine. Never set in production.
-_SKEW_NS = int(os.environ.get("UMI_CLOCK_SKEW_NS", "0"))
+SKEW_NS = int(os.environ.get("UMI_CLOCK_SKEW_NS", "0"))
 
 
 def now_ns() -> int:
     """This host's wall clock, ns since the UNIX epoch: the clock of every stamp_ns / sent_ns we write."""
-    return time.time_ns() + _SKEW_NS
+    return time.time_ns() + SKEW_NS
 
 
 def default_host_id() -> str:

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from umi_core import msgs
+from umi_core.clock import now_ns as now_wall_ns
 
 
 @dataclass
@@ -48,9 +48,8 @@ class StreamStatsTracker:
         self.key = key
         self._window = window
         self._latency_ns = [0] * window
-        self._arrival_s = [0.0] * window
+        self._arrival_ns = [0] * window  # receive wall-clock times: the rate needs no second clock read
         self._n_latency = 0
-        self._n_arrival = 0
         self._rate_window_s = rate_window_s
         self.received = 0
         self.lost = 0
@@ -59,21 +58,23 @@ class StreamStatsTracker:
         self._last_seq: dict[tuple[str, str], int] = {}
 
     def on_message(self, header: msgs.Header, receive_ns: int, offset_ns: int | None) -> None:
-        self.received += 1
-        self._arrival_s[self._n_arrival % self._window] = time.monotonic()
-        self._n_arrival += 1
-        sent_ns = header.sent_ns
-        if offset_ns is not None and sent_ns:
+        """Count one good message; ``offset_ns`` = sender clock - our clock (None while unknown)."""
+        # Kept to a few operations: this runs for every sample, in Zenoh's callback thread.
+        n = self.received
+        self.received = n + 1
+        self._arrival_ns[n % self._window] = receive_ns
+        if offset_ns is not None:
             # sent_ns is on the sender's clock: sender = local + offset, so local send time = sent - offset.
-            self._latency_ns[self._n_latency % self._window] = receive_ns - (sent_ns - offset_ns)
-            self._n_latency += 1
+            n = self._n_latency
+            self._latency_ns[n % self._window] = receive_ns - header.sent_ns + offset_ns
+            self._n_latency = n + 1
         publisher = (header.host, header.source)
         seq = header.seq
         last = self._last_seq.get(publisher)
-        if last is not None:
-            if seq > last + 1:
+        if last is not None and seq != last + 1:
+            if seq > last:
                 self.lost += seq - last - 1
-            elif seq <= last and seq != 1:  # seq 1 again = the publisher restarted
+            elif seq != 1:  # seq 1 again = the publisher restarted
                 self.out_of_order += 1
         self._last_seq[publisher] = seq
 
@@ -81,11 +82,11 @@ class StreamStatsTracker:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
     def snapshot(self) -> StatsSnapshot:
-        now = time.monotonic()
+        now_ns = now_wall_ns()
         n_lat = min(self._n_latency, self._window)
         lat_ms = np.asarray(self._latency_ns[:n_lat], dtype=np.float64) / 1e6
-        arrivals = np.asarray(self._arrival_s[: min(self._n_arrival, self._window)])
-        recent = np.sort(arrivals[arrivals > now - self._rate_window_s])
+        arrivals_s = (np.asarray(self._arrival_ns[: min(self.received, self._window)]) - now_ns) / 1e9
+        recent = np.sort(arrivals_s[arrivals_s > -self._rate_window_s])
         snap = StatsSnapshot(
             key=self.key,
             received=self.received,
@@ -101,7 +102,3 @@ class StreamStatsTracker:
         if len(recent) >= 2 and recent[-1] > recent[0]:
             snap.rate_hz = float((len(recent) - 1) / (recent[-1] - recent[0]))
         return snap
-
-    def reset_window(self) -> None:
-        self._n_latency = 0
-        self._n_arrival = 0
