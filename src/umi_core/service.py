@@ -159,9 +159,9 @@ class Service:
     # --- runtime -----------------------------------------------------------------------------------------------
     def run(self) -> None:
         """setup, loop until stopped, teardown (the runtime in umi_core.run calls this)."""
-        self.setup()
-        self.state = State.STATE_RUNNING
         try:
+            self.setup()  # inside the try: a setup() that fails half-way still gets its teardown()
+            self.state = State.STATE_RUNNING
             if self.cfg.rate_hz:
                 self.loop = RateLoop(self.cfg.rate_hz)
                 while not self.stop_event.is_set():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Annotated, NoReturn
 
@@ -14,7 +15,8 @@ from umi_core.compose import ComposeError, load
 from umi_core.netem import Netem, NetemRule, parse_rules
 
 console = Console()
-err_console = Console(stderr=True)
+# soft_wrap: an error is one sentence on one line, also in logs and when piped.
+err_console = Console(stderr=True, soft_wrap=True)
 
 ComposeOpt = Annotated[
     Path | None,
@@ -79,8 +81,6 @@ def open_bus(
             source=source,
             netem=Netem.from_env(rules),
         )
-    except Exception as exc:  # zenoh raises ZError with a multi-line text
-        fail(
-            f"cannot join the bus at {', '.join(connect)} ({str(exc).splitlines()[0]}): "
-            "start it with `umi up COMPOSE` or pass --connect"
-        )
+    except Exception as exc:  # zenoh raises ZError with a multi-line text ending in Rust source locations
+        reason = re.sub(r"\s+at /\S+", "", str(exc).splitlines()[0]).strip()
+        fail(f"cannot join the bus at {', '.join(connect)} ({reason}): start it with `umi up COMPOSE` or pass --connect")
