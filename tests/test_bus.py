@@ -143,3 +143,31 @@ def msgs_now() -> int:
     from umi_core.clock import now_ns
 
     return now_ns()
+
+
+def test_umi_topic_list_and_echo_show_what_is_on_the_bus():
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    peer = start_peer("samples", endpoint, "r8")
+    try:
+        listed = umi_cli("topic", "list", "--connect", endpoint, "--duration", "1.5", "--json")
+        echoed = umi_cli("topic", "echo", "ee/trajectory", "--robot", "r8", "--connect", endpoint, "-n", "2", "--json")
+        text = umi_cli("topic", "echo", "umi/r8/joints/state", "--connect", endpoint, "-n", "1")
+    finally:
+        stop(peer)
+    assert listed.returncode == 0, listed.stderr
+    rows = {r["key"]: r for r in json.loads(listed.stdout)}
+    assert rows["umi/r8/joints/state"]["stream"] == "joints/state"
+    assert rows["umi/r8/joints/state"]["type"] == "umi.v1.JointState"
+    assert rows["umi/policy/test/info"]["stream"] == "policy/info"
+    assert rows["umi/r8/joints/state"]["rate_hz"] > 5.0
+    assert echoed.returncode == 0, echoed.stderr
+    lines = [json.loads(line) for line in echoed.stdout.splitlines()]
+    assert len(lines) == 2 and lines[0]["policy_id"] == "replay" and len(lines[0]["waypoints"]) == 16
+    assert text.returncode == 0 and "joint_order_crc32: 3735928559" in text.stdout, text.stdout
+
+
+def test_unknown_stream_on_the_cli_is_one_sentence():
+    out = umi_cli("topic", "hz", "joint/state", "--connect", f"tcp/127.0.0.1:{free_port()}")
+    assert out.returncode == 2
+    assert "neither a stream name" in out.stderr and out.stderr.count("\n") == 1, out.stderr

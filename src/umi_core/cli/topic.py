@@ -24,13 +24,24 @@ RobotOpt = Annotated[str | None, typer.Option("--robot", "-r", help="robot id fo
 DurationOpt = Annotated[float | None, typer.Option("--duration", "-d", help="stop after this many seconds")]
 
 
-def _typed_subscriber(bus, key_arg: str, robot: str | None, callback=None) -> Subscriber:
+def _resolve(key_arg: str, robot: str) -> tuple[str, streams.Stream]:
     try:
-        key, stream = streams.resolve_key(key_arg, robot or bus.robot)
+        key, stream = streams.resolve_key(key_arg, robot)
     except streams.UnknownStreamError as exc:
         fail(str(exc))
     if stream is None:
         fail(f"{key!r} is not a key of any registry stream (umi topic list --registry shows them)")
+    return key, stream
+
+
+def _open(key_arg: str, robot: str | None, compose, connect):
+    """Check the stream name before joining the bus (a typo fails at once), then join."""
+    _resolve(key_arg, robot or "*")
+    return open_bus(compose, connect, source="umi-topic", robot=robot)
+
+
+def _typed_subscriber(bus, key_arg: str, robot: str | None, callback=None) -> Subscriber:
+    key, stream = _resolve(key_arg, robot or bus.robot)
     sub = Subscriber(bus, stream, key, callback)
     bus.subscribers.append(sub)
     return sub
@@ -121,7 +132,7 @@ def echo(
     connect: ConnectOpt = None,
 ) -> None:
     """Print each message of a stream (protobuf text, or one JSON object per line)."""
-    bus = open_bus(compose, connect, source="umi-topic", robot=robot)
+    bus = _open(key, robot, compose, connect)
     printed = 0
     done = threading.Event()
     lock = threading.Lock()
@@ -157,7 +168,7 @@ def hz(
     connect: ConnectOpt = None,
 ) -> None:
     """Message rate of a stream, printed every second (like ros2 topic hz)."""
-    bus = open_bus(compose, connect, source="umi-topic", robot=robot)
+    bus = _open(key, robot, compose, connect)
     sub = _typed_subscriber(bus, key, robot)
 
     def report() -> None:
@@ -184,7 +195,7 @@ def delay(
     connect: ConnectOpt = None,
 ) -> None:
     """Latency of a stream: receive time - header.sent_ns, corrected by the sender host's clock offset."""
-    bus = open_bus(compose, connect, source="umi-topic", robot=robot)
+    bus = _open(key, robot, compose, connect)
     sub = _typed_subscriber(bus, key, robot)
 
     def report() -> None:
