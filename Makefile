@@ -32,6 +32,7 @@ demo: $(STAMP)
 	$(BIN)/umi demo compose/sim.yaml
 
 test: $(STAMP)
+	$(BIN)/ruff check src tests
 	$(BIN)/python -m pytest -q
 
 # Regenerate src/umi_msgs from proto/ (tests fail if the committed code drifts from this).

@@ -127,7 +127,7 @@ class Proc:
             except queue.Empty:
                 if self.p.poll() is not None and self.lines.empty():
                     time.sleep(0.1)  # let the stderr pump finish
-                    raise AssertionError(f"exited ({self.p.returncode}) before {prefix!r}: {self.stderr}")
+                    raise AssertionError(f"exited ({self.p.returncode}) before {prefix!r}: {self.stderr}") from None
                 continue
             if line.startswith(prefix):
                 return line

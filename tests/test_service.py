@@ -70,7 +70,8 @@ def test_service_announces_itself_reports_status_and_stops_cleanly(tmp_path):
             assert queried.name == "pinger" and queried.pid == proc.pid
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(timeout=10) == 0
-            wait_for(lambda: any(a.startswith("SampleKind.DELETE") for a in alive), 5.0, what="liveliness token withdrawn")
+            wait_for(lambda: any(a.startswith("SampleKind.DELETE") for a in alive), 5.0,
+                     what="liveliness token withdrawn")
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -4,7 +4,9 @@ Two processes on loopback with the same session config (peer mode, the pong proc
 process connects). The ping process sends, the pong process echoes from its subscriber callback, the ping
 process times the round trip. Typed and raw rounds alternate one by one within one run (in a shuffled order
 per pair), so both see the same machine load: on a shared 2-core VM the round trip drifts by several times
-over seconds, and only interleaving keeps that drift out of the ratio. The typed path does everything a service's traffic does: header fill, finiteness check and
+over seconds, and only interleaving keeps that drift out of the ratio.
+
+The typed path does everything a service's traffic does: header fill, finiteness check and
 serialisation on publish; schema check, decoding, finiteness check, statistics and clock-offset lookup on
 receive; in both directions.
 """

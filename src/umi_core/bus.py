@@ -15,8 +15,8 @@ import atexit
 import logging
 import os
 import threading
-from time import time_ns
 from collections.abc import Callable
+from time import time_ns
 from typing import Any, Generic, TypeVar
 
 import zenoh

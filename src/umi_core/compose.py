@@ -96,7 +96,9 @@ class Compose(_Strict):
     def _hosts_exist(self) -> Compose:
         hosts = self.network.hosts
         if self.network.router and self.network.router.host not in hosts:
-            raise ValueError(f"network.router.host {self.network.router.host!r} is not one of network.hosts ({', '.join(hosts)})")
+            raise ValueError(
+                f"network.router.host {self.network.router.host!r} is not one of network.hosts ({', '.join(hosts)})"
+            )
         for name, svc in self.services.items():
             if not _NAME.match(name):
                 raise ValueError(f"services.{name}: service names must be lower-case letters, digits, '_' or '-'")

@@ -168,5 +168,6 @@ def resolve_key(name_or_key: str, robot: str) -> tuple[str, Stream | None]:
     if name_or_key.startswith("umi/"):
         return name_or_key, stream_for_key(name_or_key)
     raise UnknownStreamError(
-        f"{name_or_key!r} is neither a stream name ({', '.join(sorted(STREAMS))}) nor a key expression starting with umi/"
+        f"{name_or_key!r} is neither a stream name ({', '.join(sorted(STREAMS))}) "
+        "nor a key expression starting with umi/"
     )

@@ -18,8 +18,11 @@ app = typer.Typer(
 def main() -> None:
     setup_logging("WARNING")
     # Imported here so that `umi --help` lists every group; each module adds its commands to `app`.
-    from umi_core.cli import bench_cmd, topic  # noqa: F401
-    from umi_core.cli import record_cmd  # noqa: F401
-    from umi_core.cli import launch_cmd  # noqa: F401
+    from umi_core.cli import (  # noqa: F401
+        bench_cmd,
+        launch_cmd,  # noqa: F401
+        record_cmd,  # noqa: F401
+        topic,
+    )
 
     app()

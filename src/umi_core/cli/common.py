@@ -29,7 +29,9 @@ ConnectOpt = Annotated[
 HostOpt = Annotated[str | None, typer.Option("--host", help="host of the compose file this command runs on")]
 NetemOpt = Annotated[
     list[str] | None,
-    typer.Option("--netem", help="inject latency on what this command publishes: 'KEY delay=20ms jitter=2ms drop=0.01'"),
+    typer.Option(
+        "--netem", help="inject latency on what this command publishes: 'KEY delay=20ms jitter=2ms drop=0.01'"
+    ),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="print one JSON object instead of a table")]
 
@@ -83,4 +85,6 @@ def open_bus(
         )
     except Exception as exc:  # zenoh raises ZError with a multi-line text ending in Rust source locations
         reason = re.sub(r"\s+at /\S+", "", str(exc).splitlines()[0]).strip()
-        fail(f"cannot join the bus at {', '.join(connect)} ({reason}): start it with `umi up COMPOSE` or pass --connect")
+        fail(
+            f"cannot join the bus at {', '.join(connect)} ({reason}): start it with `umi up COMPOSE` or pass --connect"
+        )

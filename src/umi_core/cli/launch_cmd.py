@@ -8,6 +8,7 @@ import os
 import re
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -29,6 +30,7 @@ from umi_core.cli.common import (
     open_bus,
 )
 from umi_core.compose import Compose, ComposeError, load
+from umi_core.record import read_messages
 
 ComposeArg = Annotated[Path, typer.Argument(help="compose file, e.g. compose/sim.yaml")]
 SetOpt = Annotated[
@@ -261,8 +263,13 @@ def demo(
             say(_down_line(r), highlight=False, soft_wrap=True)
     report["recordings"] = _recordings(comp, report.get("status_start", []), since_s)
     report["logs"] = str(launcher.composition_dir(comp.name) / "logs")
+    report["recorded"] = {}
     for path in report["recordings"]:
-        say(f"recording: {path}", highlight=False)
+        # Read the file back: the demo shows what reached the disk, not what the recorder believes it wrote.
+        counts = Counter(m.topic for m in read_messages(path))
+        report["recorded"][path] = dict(counts)
+        summary = ", ".join(f"{topic} x{n}" for topic, n in sorted(counts.items())) or "no messages"
+        say(f"recording: {path} ({summary})", highlight=False, soft_wrap=True)
     say(f"logs: {report['logs']}", highlight=False)
     report["ok"] = not (report["missing_at_start"] or report["missing_at_end"] or report["crashed"])
     if as_json:

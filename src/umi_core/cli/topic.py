@@ -213,7 +213,9 @@ def delay(
     if as_json:
         print(json.dumps({
             "key": sub.key, "latency_mean_ms": _finite_or_none(s.latency_mean_ms),
-            "latency_p50_ms": _finite_or_none(s.latency_p50_ms), "latency_p99_ms": _finite_or_none(s.latency_p99_ms), "samples": s.latency_samples, "received": s.received,
+            "latency_p50_ms": _finite_or_none(s.latency_p50_ms),
+            "latency_p99_ms": _finite_or_none(s.latency_p99_ms),
+            "samples": s.latency_samples, "received": s.received,
             "clock_offsets_ms": {h: e.offset_ns / 1e6 for h, e in bus.clock.known_offsets().items()},
         }))
     bus.close()
