@@ -14,6 +14,7 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+import sys
 import threading
 from collections.abc import Callable
 from time import time_ns
@@ -227,7 +228,7 @@ class Bus:
         netem: Netem | None = None,
     ):
         self.robot = robot
-        self.source = source or os.path.basename(os.sys.argv[0]) or "umi"
+        self.source = source or os.path.basename(sys.argv[0]) or "umi"
         self.host = host or default_host_id()
         self.netem = netem if netem is not None else Netem.from_env()
         self.session = zenoh.open(config if config is not None else zenoh_config(connect=[DEFAULT_ENDPOINT]))
