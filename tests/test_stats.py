@@ -16,7 +16,7 @@ def _feed(tracker, seqs, source="wbc", sent_ns=1_000, receive_ns=3_000, offset_n
 def test_losses_are_counted_from_sequence_gaps_per_publisher():
     t = StreamStatsTracker("k")
     _feed(t, [1, 2, 3, 7, 8])  # 4, 5, 6 lost
-    _feed(t, [1, 3], source="odom")  # another publisher, counted on its own: 2 lost
+    _feed(t, [1, 3], source="odom")  # another publisher, counted on its own: seq 2 lost
     assert t.snapshot().lost == 4
     _feed(t, [1, 2])  # the first publisher restarted: neither lost nor out of order
     snap = t.snapshot()
