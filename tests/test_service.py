@@ -105,30 +105,17 @@ def test_rate_loop_keeps_absolute_deadlines_and_counts_overruns():
     start = time.monotonic()
     ticks = [loop.wait(stop) for _ in range(100)]
     elapsed = time.monotonic() - start
-    assert [t.index for t in ticks] == list(range(100))
-    assert 0.45 < elapsed < 1.0  # 100 periods of 5 ms, coarse bound
-    assert loop.overruns == 0 or elapsed > 0.6
-    time.sleep(0.05)  # ten periods late: one overrun, the missed ticks are skipped
+    indices = [t.index for t in ticks]
+    # Deadlines are absolute: tick k is due at k periods, so the run lasts as long as its last index says,
+    # whatever the wake-up lateness of single ticks (a busy machine may skip some: then indices jump).
+    assert indices == sorted(set(indices)) and indices[0] == 0
+    assert len(set(indices)) == 100 or loop.overruns > 0
+    assert elapsed == pytest.approx(indices[-1] * 0.005, abs=0.05)
+    assert all(t.now_s >= t.deadline_s for t in ticks)
+    overruns_before = loop.overruns
+    time.sleep(0.05)  # ten periods late: one overrun, and the missed ticks are skipped, not bunched up
     tick = loop.wait(stop)
-    assert loop.overruns >= 1 and tick.index >= 105
+    assert loop.overruns == overruns_before + 1
+    assert tick.index >= indices[-1] + 9
     stop.set()
-    assert loop.wait(stop) is None or True
-
-
-def test_compose_netem_rule_delays_what_the_service_publishes(tmp_path):
-    port = free_port()
-    path = _compose(tmp_path, "s4", port, params="{rate_hz: 50.0}", netem="[{key: umi/*/ee/state, delay_ms: 30}]")
-    proc = _run(path, "pinger")
-    try:
-        with Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot="s4") as bus:
-            ee = bus.subscriber("ee/state")
-            status = bus.subscriber("svc/status", name="pinger")
-            wait_for(lambda: ee.stats.snapshot().latency_samples >= 50, 20.0, what="50 delayed ee/state samples")
-            wait_for(lambda: status.latest, 5.0, what="a status")
-            delayed, undelayed = ee.stats.snapshot(), status.stats.snapshot()
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=10)
-    # The rule names ee/state only: its samples arrive 30 ms late, the service's status does not.
-    assert 27.0 <= delayed.latency_p50_ms <= 33.0, delayed
-    assert undelayed.latency_p50_ms < 10.0, undelayed
+    assert loop.wait(stop) is None

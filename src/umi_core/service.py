@@ -90,12 +90,11 @@ class RateLoop:
             self._next_index += missed
             deadline = self._start + self._next_index * self.period_s
         remaining = deadline - time.monotonic()
-        if remaining > 0:
-            if stop is not None:
-                if stop.wait(remaining):
-                    return None
-            else:
-                time.sleep(remaining)
+        if remaining > 0 and stop is not None and stop.wait(remaining):
+            return None
+        # Event.wait may return a hair early (its timeout is rounded); never start a tick before its deadline.
+        while (remaining := deadline - time.monotonic()) > 0:
+            time.sleep(remaining)
         now = time.monotonic()
         i = self._n % len(self._lateness)
         self._lateness[i] = now - deadline
