@@ -119,3 +119,22 @@ def test_rate_loop_keeps_absolute_deadlines_and_counts_overruns():
     assert tick.index >= indices[-1] + 9
     stop.set()
     assert loop.wait(stop) is None
+
+
+def test_compose_netem_rule_delays_what_the_service_publishes(tmp_path):
+    port = free_port()
+    path = _compose(tmp_path, "s4", port, params="{rate_hz: 50.0}", netem="[{key: umi/*/ee/state, delay_ms: 30}]")
+    proc = _run(path, "pinger")
+    try:
+        with Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot="s4") as bus:
+            ee = bus.subscriber("ee/state")
+            status = bus.subscriber("svc/status", name="pinger")
+            wait_for(lambda: ee.stats.snapshot().latency_samples >= 50, 20.0, what="50 delayed ee/state samples")
+            wait_for(lambda: status.latest, 5.0, what="a status")
+            delayed, undelayed = ee.stats.snapshot(), status.stats.snapshot()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+    # The rule names ee/state only: its samples arrive 30 ms late, the service's status does not.
+    assert 27.0 <= delayed.latency_p50_ms <= 33.0, delayed
+    assert undelayed.latency_p50_ms < 10.0, undelayed
