@@ -32,7 +32,7 @@ demo: $(STAMP)
 	$(BIN)/umi demo compose/sim.yaml
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests
+	$(BIN)/ruff check src tests tools
 	$(BIN)/python -m pytest -q
 
 # Regenerate src/umi_msgs from proto/ (tests fail if the committed code drifts from this).
@@ -40,7 +40,7 @@ proto: $(STAMP)
 	$(BIN)/python -m umi_core.protogen
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests
+	$(BIN)/ruff check src tests tools
 
 clean:
 	rm -rf $(VENV) .pytest_cache

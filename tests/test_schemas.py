@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from umi_core import msgs, protogen, streams
-from umi_core.checks import finite_check, is_finite, is_finite_wire, payload_may_be_non_finite
+from umi_core.checks import after_header, finite_check, is_finite, is_finite_wire, payload_may_be_non_finite
 
 
 def test_generated_code_matches_proto(tmp_path):
@@ -63,12 +63,17 @@ def test_wire_prefilter_never_misses_a_non_finite_value(q, tau, gyro, gripper, s
     m.effort_nm.extend(tau)
     m.imu.angular_velocity_radps.x = gyro
     m.header.stamp_ns = stamp_ns
+    m.header.source = "wbc"  # the header is always present on the wire, as the typed layer sends it
     payload = m.SerializeToString()
     finite = all(math.isfinite(v) for v in [*q, *tau, gyro, gripper])
     assert is_finite(m) == finite
     assert is_finite_wire(m, payload, finite_check(m.DESCRIPTOR)) == finite
+    # Skipping the header (no floats in it) must not hide anything either.
+    start = after_header(payload)
+    assert start == (2 + payload[1] if m.HasField("header") else 0)
+    assert is_finite_wire(m, payload, finite_check(m.DESCRIPTOR), start) == finite
     if not finite:
-        assert payload_may_be_non_finite(payload)
+        assert payload_may_be_non_finite(payload, start)
 
 
 def test_finite_check_reaches_nested_repeated_and_map_fields():

@@ -24,7 +24,7 @@ import zenoh
 from google.protobuf.message import DecodeError, Message
 
 from umi_core import streams as registry
-from umi_core.checks import finite_check, is_finite_wire
+from umi_core.checks import after_header, finite_check, is_finite_wire
 from umi_core.clock import SKEW_NS, ClockSync, default_host_id
 from umi_core.logutil import RateLimitedLog
 from umi_core.netem import Netem, NetemLink
@@ -114,8 +114,7 @@ class Publisher(Generic[M]):
             elif not header.stamp_ns:
                 header.stamp_ns = sent_ns
         payload = msg.SerializeToString()
-        # Byte test inline: the common case (no 0x7F/0xFF byte at all) costs no function call.
-        if (0x7F in payload or 0xFF in payload) and not is_finite_wire(msg, payload, self._check):
+        if not is_finite_wire(msg, payload, self._check, after_header(payload) if self._has_header else 0):
             self.rejected += 1
             _rl.warning(f"reject:{self.key}", "refused to publish a non-finite %s on %s", self.stream.schema, self.key)
             return False
@@ -187,7 +186,7 @@ class Subscriber(Generic[M]):
             except DecodeError as exc:
                 self._drop(UNDECODABLE, f"not a valid {self.stream.schema} ({exc})")
                 return
-            if (0x7F in payload or 0xFF in payload) and not is_finite_wire(msg, payload, self._check):
+            if not is_finite_wire(msg, payload, self._check, after_header(payload) if self._has_header else 0):
                 self._drop(NON_FINITE, f"a {self.stream.schema} with a NaN or infinite value")
                 return
             if self._has_header:

@@ -73,14 +73,15 @@ def finite_check(descriptor: Descriptor) -> Check | None:
 
 # A non-finite IEEE-754 double has all exponent bits set: in its little-endian wire bytes (protobuf's fixed64)
 # the last byte is 0x7F or 0xFF and the one before has its top bit set; a float (fixed32) likewise. A payload
-# with no such byte pair anywhere cannot hold a non-finite value, whatever its layout. The scan runs in C
-# (about 1 us for a JointState) where walking the decoded fields costs ~20 us, so the walk runs only for the
-# few payloads where the pair appears by chance (e.g. inside a varint timestamp).
-def payload_may_be_non_finite(payload: bytes) -> bool:
-    if 0x7F not in payload and 0xFF not in payload:  # the common case: two memchr calls
+# region with no such byte pair cannot hold a non-finite value, whatever its layout. The scan runs in C (two
+# memchr calls in the common case) where walking the decoded fields costs ~20 us for a JointState, so the walk
+# runs only for the few payloads where the pair appears by chance. The leading Header (field 1 of every stream
+# message) is skipped: it has no floats, but its varint timestamps make such pairs in ~1 message in 10.
+def payload_may_be_non_finite(payload: bytes, start: int = 0) -> bool:
+    if payload.find(0x7F, start) < 0 and payload.find(0xFF, start) < 0:  # the common case
         return False
     for last_byte in (0x7F, 0xFF):
-        i = payload.find(last_byte, 1)  # memchr: fast, and such bytes are rare in physical data
+        i = payload.find(last_byte, max(start, 1))
         while i != -1:
             if payload[i - 1] & 0x80:
                 return True
@@ -88,9 +89,17 @@ def payload_may_be_non_finite(payload: bytes) -> bool:
     return False
 
 
-def is_finite_wire(msg: Message, payload: bytes, check: Check | None) -> bool:
-    """Finiteness of ``msg`` whose serialised form is ``payload``: the byte scan first, the field walk if needed."""
-    if check is None or not payload_may_be_non_finite(payload):
+def after_header(payload: bytes) -> int:
+    """Offset just past a leading Header field (tag 0x0A, length < 128), or 0 if there is none."""
+    if len(payload) > 1 and payload[0] == 0x0A and payload[1] < 0x80:
+        return 2 + payload[1]
+    return 0
+
+
+def is_finite_wire(msg: Message, payload: bytes, check: Check | None, start: int = 0) -> bool:
+    """Finiteness of ``msg`` whose serialised form is ``payload`` (floats only from ``start`` on): the byte scan
+    first, the field walk only if the scan cannot rule a non-finite value out."""
+    if check is None or not payload_may_be_non_finite(payload, start):
         return True
     return check(msg)
 
