@@ -158,6 +158,21 @@ def echo(
     bus.close()
 
 
+def _watch(key: str, robot, compose, connect, duration_s, as_json: bool, line, summary) -> None:
+    """Subscribe, print ``line(sub, bus)`` every second (unless --json), then ``summary(sub, bus)`` as JSON."""
+    bus = _open(key, robot, compose, connect)
+    sub = _typed_subscriber(bus, key, robot)
+
+    def report() -> None:
+        if not as_json:
+            console.print(line(sub, bus), highlight=False)
+
+    _run_until(duration_s, 1.0, report)
+    if as_json:
+        print(json.dumps(summary(sub, bus)))
+    bus.close()
+
+
 @topic_app.command()
 def hz(
     key: KeyArg,
@@ -168,21 +183,16 @@ def hz(
     connect: ConnectOpt = None,
 ) -> None:
     """Message rate of a stream, printed every second (like ros2 topic hz)."""
-    bus = _open(key, robot, compose, connect)
-    sub = _typed_subscriber(bus, key, robot)
 
-    def report() -> None:
-        if not as_json:
-            s = sub.stats.snapshot()
-            console.print(f"{sub.key}: {s.rate_hz:8.2f} Hz   received {s.received}   lost {s.lost}"
-                          f"   dropped {s.dropped_total}", highlight=False)
+    def line(sub, _bus) -> str:
+        s = sub.stats.snapshot()
+        return f"{sub.key}: {s.rate_hz:8.2f} Hz   received {s.received}   lost {s.lost}   dropped {s.dropped_total}"
 
-    _run_until(duration_s, 1.0, report)
-    s = sub.stats.snapshot()
-    if as_json:
-        print(json.dumps({"key": sub.key, "rate_hz": s.rate_hz, "received": s.received, "lost": s.lost,
-                          "dropped": s.dropped}))
-    bus.close()
+    def summary(sub, _bus) -> dict:
+        s = sub.stats.snapshot()
+        return {"key": sub.key, "rate_hz": s.rate_hz, "received": s.received, "lost": s.lost, "dropped": s.dropped}
+
+    _watch(key, robot, compose, connect, duration_s, as_json, line, summary)
 
 
 @topic_app.command()
@@ -195,27 +205,21 @@ def delay(
     connect: ConnectOpt = None,
 ) -> None:
     """Latency of a stream: receive time - header.sent_ns, corrected by the sender host's clock offset."""
-    bus = _open(key, robot, compose, connect)
-    sub = _typed_subscriber(bus, key, robot)
 
-    def report() -> None:
-        if not as_json:
-            s = sub.stats.snapshot()
-            offsets = ", ".join(f"{h} {e.offset_ns / 1e6:+.3f} ms" for h, e in bus.clock.known_offsets().items())
-            console.print(
-                f"{sub.key}: latency mean {s.latency_mean_ms:7.3f} ms  p50 {s.latency_p50_ms:7.3f}  "
-                f"p99 {s.latency_p99_ms:7.3f}  n {s.latency_samples}  clock offsets: {offsets or 'same host'}",
-                highlight=False,
-            )
+    def line(sub, bus) -> str:
+        s = sub.stats.snapshot()
+        offsets = ", ".join(f"{h} {e.offset_ns / 1e6:+.3f} ms" for h, e in bus.clock.known_offsets().items())
+        return (f"{sub.key}: latency mean {s.latency_mean_ms:7.3f} ms  p50 {s.latency_p50_ms:7.3f}  "
+                f"p99 {s.latency_p99_ms:7.3f}  n {s.latency_samples}  clock offsets: {offsets or 'same host'}")
 
-    _run_until(duration_s, 1.0, report)
-    s = sub.stats.snapshot()
-    if as_json:
-        print(json.dumps({
+    def summary(sub, bus) -> dict:
+        s = sub.stats.snapshot()
+        return {
             "key": sub.key, "latency_mean_ms": _finite_or_none(s.latency_mean_ms),
             "latency_p50_ms": _finite_or_none(s.latency_p50_ms),
             "latency_p99_ms": _finite_or_none(s.latency_p99_ms),
             "samples": s.latency_samples, "received": s.received,
             "clock_offsets_ms": {h: e.offset_ns / 1e6 for h, e in bus.clock.known_offsets().items()},
-        }))
-    bus.close()
+        }
+
+    _watch(key, robot, compose, connect, duration_s, as_json, line, summary)
