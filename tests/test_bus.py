@@ -32,6 +32,8 @@ def test_round_trip_of_every_message_across_processes():
         with _connect(port, "r1") as bus:
             subs = {name: bus.subscriber(name, **stream_params(name)) for name in STREAMS}
             wait_for(lambda: all(s.latest is not None for s in subs.values()), 15.0, what="one sample per stream")
+            # wait() blocks until the next good message (the peer sends every 50 ms).
+            assert subs["joints/state"].wait(5.0) is not None
             expected = sample_messages()
             for name, sub in subs.items():
                 got = sub.latest

@@ -260,7 +260,8 @@ class Bus:
 
     @property
     def dropped(self) -> int:
-        return sum(s.stats.snapshot().dropped_total for s in self.subscribers)
+        # The counters directly: a full snapshot (percentiles) per subscriber is not needed for a total.
+        return sum(sum(s.stats.dropped.values()) for s in self.subscribers)
 
     @property
     def rejected(self) -> int:
