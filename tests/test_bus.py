@@ -173,3 +173,12 @@ def test_unknown_stream_on_the_cli_is_one_sentence():
     out = umi_cli("topic", "hz", "joint/state", "--connect", f"tcp/127.0.0.1:{free_port()}")
     assert out.returncode == 2
     assert "neither a stream name" in out.stderr and out.stderr.count("\n") == 1, out.stderr
+
+
+def test_bench_bus_prints_the_keys_of_the_issue():
+    out = umi_cli("bench", "bus", "--json", "--rounds", "30", timeout_s=120)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    for key in ("typed_p50_us", "typed_p99_us", "raw_p50_us", "raw_p99_us", "ratio_p50", "protobuf_p50_us"):
+        assert result[key] > 0, key
+    assert result["rounds_each"] == 30

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import pytest
 from helpers import REPO_ROOT, sample_messages
@@ -10,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from umi_core import msgs, protogen, streams
-from umi_core.checks import after_header, finite_check, is_finite, is_finite_wire, payload_may_be_non_finite
+from umi_core.checks import after_header, is_finite, is_finite_wire, payload_may_be_non_finite
 
 
 def test_generated_code_matches_proto(tmp_path):
@@ -67,13 +68,25 @@ def test_wire_prefilter_never_misses_a_non_finite_value(q, tau, gyro, gripper, s
     payload = m.SerializeToString()
     finite = all(math.isfinite(v) for v in [*q, *tau, gyro, gripper])
     assert is_finite(m) == finite
-    assert is_finite_wire(m, payload, finite_check(m.DESCRIPTOR)) == finite
+    assert is_finite_wire(m, payload) == finite
     # Skipping the header (no floats in it) must not hide anything either.
     start = after_header(payload)
     assert start == (2 + payload[1] if m.HasField("header") else 0)
-    assert is_finite_wire(m, payload, finite_check(m.DESCRIPTOR), start) == finite
+    assert is_finite_wire(m, payload, start) == finite
     if not finite:
-        assert payload_may_be_non_finite(payload, start)
+        assert payload_may_be_non_finite(payload, start, doubles_only=True)
+
+
+@given(st.floats(width=32, allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True))
+def test_byte_patterns_cover_float32_and_float64(f32, f64):
+    # The float32 pattern is looser than the double one and must catch both widths at any alignment.
+    for prefix in (b"", b"\x01", b"\x01\x02\x03"):
+        as_f32, as_f64 = prefix + struct.pack("<f", f32), prefix + struct.pack("<d", f64)
+        if not math.isfinite(f32):
+            assert payload_may_be_non_finite(as_f32)
+        if not math.isfinite(f64):
+            assert payload_may_be_non_finite(as_f64, doubles_only=True)
+            assert payload_may_be_non_finite(as_f64)
 
 
 def test_finite_check_reaches_nested_repeated_and_map_fields():

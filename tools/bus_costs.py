@@ -15,7 +15,7 @@ import zenoh
 
 from umi_core.bench import _free_port, joint_state_sample
 from umi_core.bus import Bus, zenoh_config
-from umi_core.checks import after_header, finite_check, is_finite_wire
+from umi_core.checks import after_header, finite_check, wire_finite_check
 
 
 class _Sample:
@@ -39,9 +39,11 @@ def main() -> None:
         sub = sub_bus.subscriber("joints/state", callback=lambda _m: None)
         sample = _Sample(payload, pub.stream.encoding)
         walk = finite_check(msg.DESCRIPTOR)
+        scan = wire_finite_check(msg.DESCRIPTOR)
+        start = after_header(payload)
         cases = {
             "finiteness: field walk": lambda: walk(msg),
-            "finiteness: byte scan": lambda: is_finite_wire(msg, payload, walk, after_header(payload)),
+            "finiteness: byte scan": lambda: scan(msg, payload, start),
             "typed publish": lambda: pub.publish(msg),
             "raw put": lambda: raw.put(payload),
             "typed receive (callback)": lambda: sub._on_sample(sample),

@@ -30,19 +30,22 @@ from umi_core.streams import CONTROL
 
 PING_ROBOT, PONG_ROBOT = "bench-ping", "bench-pong"
 RAW_PING_KEY, RAW_PONG_KEY = f"umi/{PING_ROBOT}/raw", f"umi/{PONG_ROBOT}/raw"
+PB_PING_KEY, PB_PONG_KEY = f"umi/{PING_ROBOT}/pb", f"umi/{PONG_ROBOT}/pb"
 
 
-def joint_state_sample() -> msgs.JointState:
-    """A JointState as the robot publishes it: 18 joints, IMU, 4 feet."""
-    m = msgs.JointState(joint_order_crc32=0x12345678, gripper_width_m=0.05)
-    m.position_rad.extend(np.linspace(-1.5, 1.5, 18).tolist())
-    m.velocity_radps.extend(np.linspace(-3.0, 3.0, 18).tolist())
-    m.effort_nm.extend(np.linspace(-20.0, 20.0, 18).tolist())
+def joint_state_sample(seed: int = 0) -> msgs.JointState:
+    """A JointState as the robot publishes it: 18 joints, IMU, 4 feet, with sensor-noise-like values (full
+    mantissas, as measurements have; round numbers would make the byte-level finiteness scan look cheaper)."""
+    rng = np.random.default_rng(seed)
+    m = msgs.JointState(joint_order_crc32=0x12345678, gripper_width_m=float(rng.uniform(0.0, 0.08)))
+    m.position_rad.extend(rng.uniform(-1.5, 1.5, 18).tolist())
+    m.velocity_radps.extend(rng.normal(0.0, 1.0, 18).tolist())
+    m.effort_nm.extend(rng.normal(0.0, 8.0, 18).tolist())
     m.imu.orientation.w = 1.0
-    m.imu.angular_velocity_radps.x = 0.01
-    m.imu.linear_acceleration_mps2.z = 9.81
+    m.imu.angular_velocity_radps.x = float(rng.normal(0.0, 0.01))
+    m.imu.linear_acceleration_mps2.z = float(9.81 + rng.normal(0.0, 0.05))
     m.foot_contact.extend([True, True, False, True])
-    m.foot_force_n.extend([40.0, 41.0, 0.0, 39.5])
+    m.foot_force_n.extend(rng.uniform(30.0, 50.0, 4).tolist())
     m.header.stamp_ns = time.time_ns()
     return m
 
@@ -65,9 +68,18 @@ def pong(listen: str) -> None:
     raw_out = _raw_publisher(bus.session, RAW_PONG_KEY)
     bus.subscriber("joints/state", callback=typed_out.publish, robot=PING_ROBOT)
     raw_in = bus.session.declare_subscriber(RAW_PING_KEY, lambda s: raw_out.put(s.payload))
+    pb_out = _raw_publisher(bus.session, PB_PONG_KEY)
+
+    def pb_echo(sample: zenoh.Sample) -> None:
+        m = msgs.JointState()
+        m.ParseFromString(sample.payload.to_bytes())
+        pb_out.put(m.SerializeToString())
+
+    pb_in = bus.session.declare_subscriber(PB_PING_KEY, pb_echo)
     print("ready", flush=True)
     sys.stdin.read()  # until the parent closes our stdin
     raw_in.undeclare()
+    pb_in.undeclare()
     bus.close()
 
 
@@ -79,6 +91,11 @@ class BusBenchResult:
     raw_p99_us: float
     ratio_p50: float
     ratio_p99: float
+    # Raw zenoh plus protobuf decode/encode in the callbacks, nothing else: the floor of any layer that hands
+    # decoded messages to Python, so typed / protobuf is what our own checks and statistics cost.
+    protobuf_p50_us: float
+    protobuf_p99_us: float
+    ratio_p50_vs_protobuf: float
     rounds_each: int
     message_bytes: int
 
@@ -113,46 +130,54 @@ def _ping(bus: Bus, rounds: int, warmup: int, progress) -> BusBenchResult:
     bus.subscriber("joints/state", callback=lambda _m: got.set(), robot=PONG_ROBOT)
     raw_out = _raw_publisher(bus.session, RAW_PING_KEY)
     raw_in = bus.session.declare_subscriber(RAW_PONG_KEY, lambda _s: got.set())
+    pb_out = _raw_publisher(bus.session, PB_PING_KEY)
+
+    def pb_back(sample: zenoh.Sample) -> None:
+        msgs.JointState().ParseFromString(sample.payload.to_bytes())
+        got.set()
+
+    pb_in = bus.session.declare_subscriber(PB_PONG_KEY, pb_back)
     msg = joint_state_sample()
     typed_out.publish(msg)  # fills the header, so the raw payload below has the typed message's exact size
     payload = msg.SerializeToString()
+    sends = {"typed": lambda: typed_out.publish(msg), "raw": lambda: raw_out.put(payload),
+             "protobuf": lambda: pb_out.put(msg.SerializeToString())}
 
-    def round_trip(typed: bool) -> float | None:
+    def round_trip(path: str) -> float | None:
         got.clear()
         t0 = time.perf_counter_ns()
-        if typed:
-            typed_out.publish(msg)
-        else:
-            raw_out.put(payload)
+        sends[path]()
         if not got.wait(1.0):
             return None
         return (time.perf_counter_ns() - t0) / 1e3
 
-    # Wait until both echo paths answer (discovery between the two sessions takes a moment).
+    # Wait until every echo path answers (discovery between the two sessions takes a moment).
     deadline = time.monotonic() + 10.0
-    while round_trip(True) is None or round_trip(False) is None:
+    while any(round_trip(path) is None for path in sends):
         if time.monotonic() > deadline:
             raise RuntimeError("no echo from the pong process within 10 s")
+    paths = list(sends)
     for i in range(warmup):
-        round_trip(i % 2 == 0)
-    typed_us: list[float] = []
-    raw_us: list[float] = []
+        round_trip(paths[i % len(paths)])
+    rtt_us: dict[str, list[float]] = {path: [] for path in paths}
     rng = random.Random(0)
     for i in range(rounds):
-        typed_first = rng.random() < 0.5  # neither path always runs right after the other
-        for typed in (typed_first, not typed_first):
-            rtt = round_trip(typed)
+        rng.shuffle(paths)  # no path always runs right after another
+        for path in paths:
+            rtt = round_trip(path)
             if rtt is not None:
-                (typed_us if typed else raw_us).append(rtt)
+                rtt_us[path].append(rtt)
         if progress is not None and (i + 1) % 100 == 0:
             progress(i + 1, rounds)
     raw_in.undeclare()
-    t, r = np.asarray(typed_us), np.asarray(raw_us)
-    tp50, tp99, rp50, rp99 = (float(np.percentile(x, q)) for x in (t, r) for q in (50, 99))
+    pb_in.undeclare()
+    p50, p99 = ({path: float(np.percentile(v, q)) for path, v in rtt_us.items()} for q in (50, 99))
     return BusBenchResult(
-        typed_p50_us=tp50, typed_p99_us=tp99, raw_p50_us=rp50, raw_p99_us=rp99,
-        ratio_p50=tp50 / rp50, ratio_p99=tp99 / rp99, rounds_each=min(len(t), len(r)),
-        message_bytes=len(payload),
+        typed_p50_us=p50["typed"], typed_p99_us=p99["typed"], raw_p50_us=p50["raw"], raw_p99_us=p99["raw"],
+        ratio_p50=p50["typed"] / p50["raw"], ratio_p99=p99["typed"] / p99["raw"],
+        protobuf_p50_us=p50["protobuf"], protobuf_p99_us=p99["protobuf"],
+        ratio_p50_vs_protobuf=p50["typed"] / p50["protobuf"],
+        rounds_each=min(len(v) for v in rtt_us.values()), message_bytes=len(payload),
     )
 
 

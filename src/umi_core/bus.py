@@ -24,7 +24,7 @@ import zenoh
 from google.protobuf.message import DecodeError, Message
 
 from umi_core import streams as registry
-from umi_core.checks import after_header, finite_check, is_finite_wire
+from umi_core.checks import after_header, wire_finite_check
 from umi_core.clock import SKEW_NS, ClockSync, default_host_id
 from umi_core.logutil import RateLimitedLog
 from umi_core.netem import Netem, NetemLink
@@ -75,7 +75,7 @@ class Publisher(Generic[M]):
         self.key = key
         self._bus = bus
         self._msg_type = stream.msg_type
-        self._check = finite_check(stream.msg_type.DESCRIPTOR)
+        self._finite = wire_finite_check(stream.msg_type.DESCRIPTOR)
         self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
         self._encoding = zenoh.Encoding(stream.encoding)
         qos = stream.qos
@@ -114,7 +114,8 @@ class Publisher(Generic[M]):
             elif not header.stamp_ns:
                 header.stamp_ns = sent_ns
         payload = msg.SerializeToString()
-        if not is_finite_wire(msg, payload, self._check, after_header(payload) if self._has_header else 0):
+        finite = self._finite
+        if finite is not None and not finite(msg, payload, after_header(payload) if self._has_header else 0):
             self.rejected += 1
             _rl.warning(f"reject:{self.key}", "refused to publish a non-finite %s on %s", self.stream.schema, self.key)
             return False
@@ -143,7 +144,7 @@ class Subscriber(Generic[M]):
         self._bus = bus
         self._msg_type = stream.msg_type
         self._encoding = zenoh.Encoding(stream.encoding)
-        self._check = finite_check(stream.msg_type.DESCRIPTOR)
+        self._finite = wire_finite_check(stream.msg_type.DESCRIPTOR)
         self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
         self._callback = callback
         self._latest: M | None = None
@@ -186,7 +187,8 @@ class Subscriber(Generic[M]):
             except DecodeError as exc:
                 self._drop(UNDECODABLE, f"not a valid {self.stream.schema} ({exc})")
                 return
-            if not is_finite_wire(msg, payload, self._check, after_header(payload) if self._has_header else 0):
+            finite = self._finite
+            if finite is not None and not finite(msg, payload, after_header(payload) if self._has_header else 0):
                 self._drop(NON_FINITE, f"a {self.stream.schema} with a NaN or infinite value")
                 return
             if self._has_header:

@@ -71,19 +71,36 @@ def finite_check(descriptor: Descriptor) -> Check | None:
     return _cache[key]
 
 
-# A non-finite IEEE-754 double has all exponent bits set: in its little-endian wire bytes (protobuf's fixed64)
-# the last byte is 0x7F or 0xFF and the one before has its top bit set; a float (fixed32) likewise. A payload
-# region with no such byte pair cannot hold a non-finite value, whatever its layout. The scan runs in C (two
-# memchr calls in the common case) where walking the decoded fields costs ~20 us for a JointState, so the walk
-# runs only for the few payloads where the pair appears by chance. The leading Header (field 1 of every stream
-# message) is skipped: it has no floats, but its varint timestamps make such pairs in ~1 message in 10.
-def payload_may_be_non_finite(payload: bytes, start: int = 0) -> bool:
-    if payload.find(0x7F, start) < 0 and payload.find(0xFF, start) < 0:  # the common case
+# A non-finite IEEE-754 value has all exponent bits set. In its little-endian wire bytes (protobuf's fixed64 /
+# fixed32) that means: a double ends in 0x7F or 0xFF preceded by a byte >= 0xF0; a float ends in 0x7F or 0xFF
+# preceded by a byte >= 0x80. A payload region with no such byte pair cannot hold a non-finite value, whatever its
+# layout. The scan finds the candidate last bytes with bytes.find (C) and looks at the byte before each: ~1 us for
+# a JointState of measured values, against ~15 us for the field walk, which runs only for the payloads where the
+# pair appears by chance (~15 % of JointStates of random doubles; the looser float pattern is used only for types
+# with float fields). The leading Header (field 1 of every stream message) is skipped: it has no floats, but its
+# varint timestamps make such pairs often.
+_DOUBLE_FIRST_MIN, _FLOAT_FIRST_MIN = 0xF0, 0x80
+
+
+def _has_float32(descriptor: Descriptor, seen: set[str] | None = None) -> bool:
+    seen = set() if seen is None else seen
+    if descriptor.full_name in seen:
         return False
+    seen.add(descriptor.full_name)
+    for f in descriptor.fields:
+        if f.type == FieldDescriptor.TYPE_FLOAT:
+            return True
+        if f.type == FieldDescriptor.TYPE_MESSAGE and _has_float32(f.message_type, seen):
+            return True
+    return False
+
+
+def payload_may_be_non_finite(payload: bytes, start: int = 0, doubles_only: bool = False) -> bool:
+    first_min = _DOUBLE_FIRST_MIN if doubles_only else _FLOAT_FIRST_MIN
     for last_byte in (0x7F, 0xFF):
-        i = payload.find(last_byte, max(start, 1))
+        i = payload.find(last_byte, start + 1)
         while i != -1:
-            if payload[i - 1] & 0x80:
+            if payload[i - 1] >= first_min:
                 return True
             i = payload.find(last_byte, i + 1)
     return False
@@ -96,12 +113,27 @@ def after_header(payload: bytes) -> int:
     return 0
 
 
-def is_finite_wire(msg: Message, payload: bytes, check: Check | None, start: int = 0) -> bool:
-    """Finiteness of ``msg`` whose serialised form is ``payload`` (floats only from ``start`` on): the byte scan
-    first, the field walk only if the scan cannot rule a non-finite value out."""
-    if check is None or not payload_may_be_non_finite(payload, start):
-        return True
-    return check(msg)
+WireCheck = Callable[[Message, bytes, int], bool]
+
+
+def wire_finite_check(descriptor: Descriptor) -> WireCheck | None:
+    """``check(msg, payload, start)``: whether ``msg``, serialised as ``payload`` (floats only from ``start`` on),
+    is finite: the byte scan first, the field walk only where the scan cannot rule a non-finite value out.
+    None if the type has no floats."""
+    walk = finite_check(descriptor)
+    if walk is None:
+        return None
+    doubles_only = not _has_float32(descriptor)
+
+    def check(msg: Message, payload: bytes, start: int) -> bool:
+        return not payload_may_be_non_finite(payload, start, doubles_only) or walk(msg)
+
+    return check
+
+
+def is_finite_wire(msg: Message, payload: bytes, start: int = 0) -> bool:
+    check = wire_finite_check(msg.DESCRIPTOR)
+    return True if check is None else check(msg, payload, start)
 
 
 def is_finite(msg: Message) -> bool:
