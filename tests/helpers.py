@@ -67,6 +67,8 @@ def sample_messages() -> dict[str, msgs.Message]:
     truth.foot_contact.extend([True] * 4)
     truth.non_foot_contacts.append("calf_FL")
 
+    clock = msgs.SimClock(sim_time_s=3.5, step=700, lockstep=True, realtime_factor=1.0)
+
     status = msgs.ServiceStatus(name="wbc", host="robot", pid=1234, state=msgs.ServiceStatus.STATE_RUNNING,
                                 uptime_s=12.0, target_rate_hz=50.0, loop_rate_hz=49.9, period_jitter_p50_ms=0.1,
                                 period_jitter_p99_ms=0.4, overruns=1, dropped=2, rejected=3, last_event="hold")
@@ -79,7 +81,7 @@ def sample_messages() -> dict[str, msgs.Message]:
                            ready=True)
     return {
         "joints/state": js, "joints/command": cmd, "odom/pose": pose, "ee/state": ee, "ee/trajectory": traj,
-        "camera/wrist": img, "sim/truth": truth, "svc/status": status, "policy/info": info,
+        "camera/wrist": img, "sim/truth": truth, "sim/clock": clock, "svc/status": status, "policy/info": info,
     }
 
 

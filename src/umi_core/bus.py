@@ -216,6 +216,56 @@ class Subscriber(Generic[M]):
         self._zsub.undeclare()
 
 
+class Server:
+    """A typed queryable: decodes each request, calls ``handler(request) -> reply`` and answers it; a request that
+    does not decode, or a handler that raises, gets an error reply of one sentence and is counted."""
+
+    def __init__(self, bus: Bus, endpoint: registry.Queryable, key: str, handler: Callable[[Any], Message]):
+        self.endpoint = endpoint
+        self.key = key
+        self._handler = handler
+        self._reply_encoding = endpoint.reply_encoding
+        self._finite = wire_finite_check(endpoint.request_type.DESCRIPTOR)
+        self.answered = 0
+        self.refused = 0
+        self._zq = bus.session.declare_queryable(key, self._on_query)
+
+    def _refuse(self, query: zenoh.Query, why: str) -> None:
+        self.refused += 1
+        _rl.warning(f"refused:{self.key}", "refused a query on %s: %s", self.key, why)
+        query.reply_err(why)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = self.endpoint.request_type()
+            try:
+                request.ParseFromString(payload)
+            except DecodeError:
+                self._refuse(query, f"the request is not a valid {self.endpoint.request_type.__name__}")
+                return
+            if self._finite is not None and not self._finite(request, payload, 0):
+                self._refuse(query, "the request holds a NaN or infinite value")
+                return
+            try:
+                reply = self._handler(request)
+            except Exception as exc:
+                log.exception("handler of %s raised", self.key)
+                self._refuse(query, f"{type(exc).__name__}: {exc}")
+                return
+            query.reply(self.key, reply.SerializeToString(), encoding=self._reply_encoding)
+            self.answered += 1
+        except Exception:  # never let anything escape into Zenoh's thread
+            log.exception("unexpected error answering a query on %s", self.key)
+
+    def close(self) -> None:
+        self._zq.undeclare()
+
+
+class QueryError(RuntimeError):
+    """A typed query got an error reply or no reply."""
+
+
 class Bus:
     """One Zenoh session of one process, with its typed publishers/subscribers, clock sync and netem rules."""
 
@@ -236,6 +286,7 @@ class Bus:
         self.clock = ClockSync(self.session, self.host)
         self.publishers: list[Publisher] = []
         self.subscribers: list[Subscriber] = []
+        self.servers: list[Server] = []
         self._closed = False
         # A Zenoh session still open at interpreter exit can hang the exit: close it on the way out.
         atexit.register(self.close)
@@ -260,6 +311,32 @@ class Bus:
         self.subscribers.append(sub)
         return sub
 
+    def serve(self, name: str, handler: Callable[[Any], Message], **params: str) -> Server:
+        """Answer a registry queryable (``umi_core.streams.QUERYABLES``) with ``handler(request) -> reply``."""
+        endpoint = registry.queryable(name)
+        server = Server(self, endpoint, endpoint.key(**{"robot": self.robot, **params}), handler)
+        self.servers.append(server)
+        return server
+
+    def call(self, name: str, request: Message, timeout_s: float = 5.0, **params: str) -> Message:
+        """Query a registry queryable and return its typed reply; QueryError on an error reply or none."""
+        endpoint = registry.queryable(name)
+        if type(request) is not endpoint.request_type:
+            raise TypeError(f"queryable {name!r} takes {endpoint.request_type.__name__}, not {type(request).__name__}")
+        key = endpoint.key(**{"robot": self.robot, **params})
+        replies = self.session.get(key, payload=request.SerializeToString(), timeout=timeout_s,
+                                   encoding=endpoint.request_encoding)
+        for reply in replies:
+            if reply.ok is None:
+                raise QueryError(f"{key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
+            msg = endpoint.reply_type()
+            try:
+                msg.ParseFromString(reply.ok.payload.to_bytes())
+            except DecodeError:
+                raise QueryError(f"{key}: the reply is not a valid {endpoint.reply_encoding}") from None
+            return msg
+        raise QueryError(f"no reply from {key} within {timeout_s:g} s: is the service running?")
+
     @property
     def dropped(self) -> int:
         # The counters directly: a full snapshot (percentiles) per subscriber is not needed for a total.
@@ -274,7 +351,7 @@ class Bus:
             return
         self._closed = True
         atexit.unregister(self.close)
-        for entity in [*self.subscribers, *self.publishers]:
+        for entity in [*self.servers, *self.subscribers, *self.publishers]:
             try:
                 entity.close()
             except Exception:

@@ -6,7 +6,7 @@ from umi_msgs.v1.header_pb2 import Header
 from umi_msgs.v1.joints_pb2 import Imu, JointCommand, JointState
 from umi_msgs.v1.pose_pb2 import BasePose, EEState, EETrajectory, EEWaypoint
 from umi_msgs.v1.service_pb2 import ClockSample, PolicyInfo, ServiceStatus, StreamStats
-from umi_msgs.v1.sim_pb2 import SimTruth
+from umi_msgs.v1.sim_pb2 import SimClock, SimPerturbation, SimPerturbationReply, SimStepRequest, SimTruth
 
 __all__ = [
     "BasePose",
@@ -24,6 +24,10 @@ __all__ = [
     "Pose",
     "Quaternion",
     "ServiceStatus",
+    "SimClock",
+    "SimPerturbation",
+    "SimPerturbationReply",
+    "SimStepRequest",
     "SimTruth",
     "StreamStats",
     "Twist",

@@ -100,6 +100,8 @@ STREAMS: dict[str, Stream] = {
                "wrist camera JPEG + intrinsics (gateway or sim -> policy_server)"),
         Stream("sim/truth", "umi/{robot}/sim/truth", msgs.SimTruth, ESTIMATE, 200.0,
                "ground-truth base/TCP pose and contacts (sim -> odom sim source, eval)"),
+        Stream("sim/clock", "umi/{robot}/sim/clock", msgs.SimClock, ESTIMATE, 200.0,
+               "simulated time, lockstep flag, real-time factor (sim -> lockstep drivers, recorder)"),
         Stream("svc/status", "umi/{robot}/svc/{name}/status", msgs.ServiceStatus, HOUSEKEEPING, 1.0,
                "health of one service (every service -> umi status)"),
         Stream("policy/info", "umi/policy/{name}/info", msgs.PolicyInfo, COMMAND, 1.0,
@@ -107,7 +109,39 @@ STREAMS: dict[str, Stream] = {
     )
 }
 
-# Key expressions that are not message streams (liveliness tokens and queryables).
+@dataclass(frozen=True)
+class Queryable:
+    """A request/reply endpoint (a Zenoh queryable) with typed request and reply messages."""
+
+    name: str
+    key_template: str
+    request_type: type[Message]
+    reply_type: type[Message]
+    doc: str
+
+    def key(self, **params: str) -> str:
+        return self.key_template.format(**params)
+
+    @property
+    def request_encoding(self) -> str:
+        return SCHEMA_ENCODING_PREFIX + self.request_type.DESCRIPTOR.full_name
+
+    @property
+    def reply_encoding(self) -> str:
+        return SCHEMA_ENCODING_PREFIX + self.reply_type.DESCRIPTOR.full_name
+
+
+QUERYABLES: dict[str, Queryable] = {
+    q.name: q
+    for q in (
+        Queryable("sim/step", "umi/{robot}/sim/step", msgs.SimStepRequest, msgs.SimClock,
+                  "lockstep mode: advance the simulator by N physics steps, reply with the sim clock"),
+        Queryable("sim/perturb", "umi/{robot}/sim/perturb", msgs.SimPerturbation, msgs.SimPerturbationReply,
+                  "push the base, load the EE, change friction, teleport the base (tests and demos)"),
+    )
+}
+
+# Key expressions that are not message streams (liveliness tokens and queryables without typed messages).
 SERVICE_TOKEN = "umi/{robot}/svc/{name}"
 POLICY_TOKEN = "umi/policy/{name}"
 CLOCK_QUERYABLE = "umi/clock/{host}/{session}"
@@ -127,6 +161,15 @@ def stream(name: str) -> Stream:
     except KeyError:
         raise UnknownStreamError(
             f"unknown stream {name!r}: known streams are {', '.join(sorted(STREAMS))} (umi_core/streams.py)"
+        ) from None
+
+
+def queryable(name: str) -> Queryable:
+    try:
+        return QUERYABLES[name]
+    except KeyError:
+        raise UnknownStreamError(
+            f"unknown queryable {name!r}: known queryables are {', '.join(sorted(QUERYABLES))} (umi_core/streams.py)"
         ) from None
 
 

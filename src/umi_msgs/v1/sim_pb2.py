@@ -26,7 +26,7 @@ from umi_msgs.v1 import geometry_pb2 as umi__msgs_dot_v1_dot_geometry__pb2
 from umi_msgs.v1 import header_pb2 as umi__msgs_dot_v1_dot_header__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x15umi_msgs/v1/sim.proto\x12\x06umi.v1\x1a\x1aumi_msgs/v1/geometry.proto\x1a\x18umi_msgs/v1/header.proto\"\xdb\x01\n\x08SimTruth\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12\x12\n\nsim_time_s\x18\x02 \x01(\x01\x12#\n\rbase_in_world\x18\x03 \x01(\x0b\x32\x0c.umi.v1.Pose\x12!\n\nbase_twist\x18\x04 \x01(\x0b\x32\r.umi.v1.Twist\x12\"\n\x0ctcp_in_world\x18\x05 \x01(\x0b\x32\x0c.umi.v1.Pose\x12\x14\n\x0c\x66oot_contact\x18\x06 \x03(\x08\x12\x19\n\x11non_foot_contacts\x18\x07 \x03(\tb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x15umi_msgs/v1/sim.proto\x12\x06umi.v1\x1a\x1aumi_msgs/v1/geometry.proto\x1a\x18umi_msgs/v1/header.proto\"\xdb\x01\n\x08SimTruth\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12\x12\n\nsim_time_s\x18\x02 \x01(\x01\x12#\n\rbase_in_world\x18\x03 \x01(\x0b\x32\x0c.umi.v1.Pose\x12!\n\nbase_twist\x18\x04 \x01(\x0b\x32\r.umi.v1.Twist\x12\"\n\x0ctcp_in_world\x18\x05 \x01(\x0b\x32\x0c.umi.v1.Pose\x12\x14\n\x0c\x66oot_contact\x18\x06 \x03(\x08\x12\x19\n\x11non_foot_contacts\x18\x07 \x03(\t\"w\n\x08SimClock\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12\x12\n\nsim_time_s\x18\x02 \x01(\x01\x12\x0c\n\x04step\x18\x03 \x01(\x04\x12\x10\n\x08lockstep\x18\x04 \x01(\x08\x12\x17\n\x0frealtime_factor\x18\x05 \x01(\x01\"\x1f\n\x0eSimStepRequest\x12\r\n\x05steps\x18\x01 \x01(\r\"\xc9\x03\n\x0fSimPerturbation\x12\x30\n\x04push\x18\x01 \x01(\x0b\x32 .umi.v1.SimPerturbation.BasePushH\x00\x12\x34\n\x07payload\x18\x02 \x01(\x0b\x32!.umi.v1.SimPerturbation.EEPayloadH\x00\x12\x34\n\x08\x66riction\x18\x03 \x01(\x0b\x32 .umi.v1.SimPerturbation.FrictionH\x00\x12\x38\n\x08teleport\x18\x04 \x01(\x0b\x32$.umi.v1.SimPerturbation.BaseTeleportH\x00\x1aW\n\x08\x42\x61sePush\x12#\n\nlinear_mps\x18\x01 \x01(\x0b\x32\x0f.umi.v1.Vector3\x12&\n\rangular_radps\x18\x02 \x01(\x0b\x32\x0f.umi.v1.Vector3\x1a\x1c\n\tEEPayload\x12\x0f\n\x07mass_kg\x18\x01 \x01(\x01\x1a\x1b\n\x08\x46riction\x12\x0f\n\x07sliding\x18\x01 \x01(\x01\x1a\x42\n\x0c\x42\x61seTeleport\x12!\n\x08offset_m\x18\x01 \x01(\x0b\x32\x0f.umi.v1.Vector3\x12\x0f\n\x07yaw_rad\x18\x02 \x01(\x01\x42\x06\n\x04kind\"J\n\x14SimPerturbationReply\x12\x0f\n\x07\x61pplied\x18\x01 \x01(\x08\x12\r\n\x05\x65rror\x18\x02 \x01(\t\x12\x12\n\nsim_time_s\x18\x03 \x01(\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -35,4 +35,20 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_SIMTRUTH']._serialized_start=88
   _globals['_SIMTRUTH']._serialized_end=307
+  _globals['_SIMCLOCK']._serialized_start=309
+  _globals['_SIMCLOCK']._serialized_end=428
+  _globals['_SIMSTEPREQUEST']._serialized_start=430
+  _globals['_SIMSTEPREQUEST']._serialized_end=461
+  _globals['_SIMPERTURBATION']._serialized_start=464
+  _globals['_SIMPERTURBATION']._serialized_end=921
+  _globals['_SIMPERTURBATION_BASEPUSH']._serialized_start=699
+  _globals['_SIMPERTURBATION_BASEPUSH']._serialized_end=786
+  _globals['_SIMPERTURBATION_EEPAYLOAD']._serialized_start=788
+  _globals['_SIMPERTURBATION_EEPAYLOAD']._serialized_end=816
+  _globals['_SIMPERTURBATION_FRICTION']._serialized_start=818
+  _globals['_SIMPERTURBATION_FRICTION']._serialized_end=845
+  _globals['_SIMPERTURBATION_BASETELEPORT']._serialized_start=847
+  _globals['_SIMPERTURBATION_BASETELEPORT']._serialized_end=913
+  _globals['_SIMPERTURBATIONREPLY']._serialized_start=923
+  _globals['_SIMPERTURBATIONREPLY']._serialized_end=997
 # @@protoc_insertion_point(module_scope)

@@ -1,0 +1,28 @@
+<!-- The simulated world of the go2_arx5: the robot on a flat floor. Loaded by the simulator service, training and
+     `umi sim check`. -->
+<mujoco model="go2_arx5 scene">
+  <include file="go2_arx5.xml"/>
+
+  <statistic center="0 0 0.3" extent="1.2"/>
+  <visual>
+    <headlight diffuse="0.6 0.6 0.6" ambient="0.35 0.35 0.35" specular="0 0 0"/>
+    <global offwidth="640" offheight="480"/>
+  </visual>
+
+  <asset>
+    <texture type="skybox" builtin="gradient" rgb1="0.55 0.7 0.9" rgb2="0.1 0.15 0.25" width="256" height="256"/>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.35 0.38 0.42" rgb2="0.25 0.27 0.3" width="256" height="256"/>
+    <material name="floor" texture="grid" texrepeat="8 8" reflectance="0.05"/>
+  </asset>
+
+  <worldbody>
+    <light pos="0 0 3" dir="0 0 -1" directional="true" diffuse="0.7 0.7 0.7"/>
+    <geom name="floor" type="plane" size="0 0 0.05" material="floor" contype="1" conaffinity="2" condim="3"/>
+    <!-- Something for the wrist camera to look at: a table with a cup, 0.6 m ahead of the robot. -->
+    <body name="table" pos="0.75 0 0">
+      <geom name="table_top" type="box" size="0.25 0.35 0.01" pos="0 0 0.3" rgba="0.55 0.4 0.25 1" contype="1" conaffinity="2"/>
+      <geom name="table_leg" type="box" size="0.03 0.03 0.145" pos="0 0 0.145" rgba="0.45 0.3 0.2 1" contype="1" conaffinity="2"/>
+      <geom name="cup" type="cylinder" size="0.035 0.05" pos="-0.1 0.05 0.36" rgba="0.85 0.15 0.15 1" contype="1" conaffinity="2"/>
+    </body>
+  </worldbody>
+</mujoco>
