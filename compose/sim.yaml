@@ -1,7 +1,7 @@
 # Everything on one machine, in simulation. `umi up compose/sim.yaml` (or `make demo`).
 #
-# Later issues add here: sim (MuJoCo robot interface), odom, wbc and a policy. Today: the embedded router and
-# the recorder, which already shows the bus, liveliness, status and recording working end to end.
+# The robot interface in simulation (sim), its odometry (odom) and the recorder; the whole-body controller and a
+# policy server join in later issues.
 name: sim
 robot: go2
 
@@ -22,6 +22,15 @@ network:
 netem: []
 
 services:
+  sim:                          # the robot interface: joints/state, sim/truth, camera/wrist <- joints/command
+    host: local
+    run: umi_sim.service:SimService
+    restart: on-failure
+    params:
+      backend: mujoco           # one robot on the CPU in real time; "warp" = MuJoCo Warp (many robots, GPU)
+      control_latency_s: 0.02   # as in training
+      command_timeout_s: 0.25   # then damping
+      camera_rate_hz: 15
   recorder:
     host: local
     run: umi_core.record:RecorderService

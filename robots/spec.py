@@ -34,6 +34,7 @@ class RobotSpec:
     damping_kd: tuple[float, ...]
     torque_limit_nm: tuple[float, ...]
     joint_range_rad: tuple[tuple[float, float], ...]
+    gain_limit_ratio: float
     action_scale: float
     total_mass_kg: float
     unitree_sdk_motor_index: tuple[int, ...]  # SDK motor index of each of our leg joints (first 12)
@@ -45,6 +46,7 @@ class RobotSpec:
     foot_geoms: tuple[str, ...]
     termination_bodies: tuple[str, ...]
     gripper_width_range_m: tuple[float, float]
+    payload_body: str  # massless body at the TCP; the simulator gives it a mass to model a held payload
     home_keyframe: str
     _arrays: dict = field(default_factory=dict, compare=False, repr=False)
 

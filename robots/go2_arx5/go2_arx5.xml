@@ -40,7 +40,7 @@ tests/test_robot_model.py: the spec is the source of truth, this file must agree
         <joint damping="0.1" armature="0.005" frictionloss="0.3"/>
       </default>
       <default class="collision">
-        <geom contype="2" conaffinity="1" group="3"/>
+        <geom contype="2" conaffinity="1" group="2"/>
         <default class="foot">
           <!-- friction (0.8, 0.02, 0.01) as Menagerie; condim 3 (the usual RL choice) instead of Menagerie's 6 -->
           <geom type="sphere" size="0.022" condim="3" friction="0.8 0.02 0.01" priority="1" rgba=".1 .1 .1 1"/>
@@ -183,6 +183,10 @@ tests/test_robot_model.py: the spec is the source of truth, this file must agree
                     <!-- TCP in the UMI convention (z forward out of the gripper), 0.22 m along link6's x axis as the
                          official end_effector link (rpy -pi/2, 0, -pi/2); arx5-sdk's GoPro model says 0.225 m. -->
                     <site name="tcp" pos="0.22 0 0" quat="0.5 -0.5 0.5 -0.5" size="0.01"/>
+                    <!-- A payload held at the TCP: massless until a perturbation gives it a mass (body_mass). -->
+                    <body name="payload" pos="0.22 0 0">
+                      <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>
+                    </body>
                     <!-- Wrist camera (GoPro): the UMI TCP is [0, 0.086, 0.21965] m from it in the camera frame
                          (x right, y down, z forward), whose axes are the TCP's, so it sits at TCP - that offset.
                          MuJoCo cameras look along -z with y up: xyaxes give x = -y6, y = +z6. GoPro-like 90 deg fovy. -->

@@ -7,12 +7,15 @@
   <visual>
     <headlight diffuse="0.6 0.6 0.6" ambient="0.35 0.35 0.35" specular="0 0 0"/>
     <global offwidth="640" offheight="480"/>
+    <!-- Headless rendering is software (llvmpipe) on machines without a GPU: no shadows, no multisampling and
+         no floor reflection take a 224x224 frame from ~136 ms to ~10 ms there (umi bench sim). -->
+    <quality shadowsize="0" offsamples="0"/>
   </visual>
 
   <asset>
     <texture type="skybox" builtin="gradient" rgb1="0.55 0.7 0.9" rgb2="0.1 0.15 0.25" width="256" height="256"/>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.35 0.38 0.42" rgb2="0.25 0.27 0.3" width="256" height="256"/>
-    <material name="floor" texture="grid" texrepeat="8 8" reflectance="0.05"/>
+    <material name="floor" texture="grid" texrepeat="8 8"/>
   </asset>
 
   <worldbody>

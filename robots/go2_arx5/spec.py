@@ -39,15 +39,17 @@ SPEC = RobotSpec(
         -0.1, 1.0, -1.5,
         0.0, 0.3, 0.5, 0.0, 0.0, 0.0,
     ),
-    # Official sim gains (PD at physics rate): legs kp 40, kd 1; arm kp (100, 100, 100, 20, 20, 5), kd (3, 3, 3, 2, 1, 0.5).
+    # Official sim gains (PD at physics rate): legs kp 40, kd 1; arm kp (100, 100, 100, 20, 20, 5),
+    # kd (3, 3, 3, 2, 1, 0.5).
     kp=(40.0,) * 12 + (100.0, 100.0, 100.0, 20.0, 20.0, 5.0),
     kd=(1.0,) * 12 + (3.0, 3.0, 3.0, 2.0, 1.0, 0.5),
     # Damping mode (command timeout, e-stop, MODE_DAMPING without gains): kp 0 and these kd. A choice: twice the
     # legs' position kd so a falling robot sags slowly; the arm keeps its position kd.
     damping_kd=(2.0,) * 12 + (3.0, 3.0, 3.0, 2.0, 1.0, 0.5),
     # Hardware torque limits, N m: Go2 hip/thigh 23.7, calf 45.43 (Menagerie = Unitree's motor spec); ARX5 arm
-    # (30, 40, 30, 15, 10, 10) (arx5-sdk). Chosen over the official sim's (35.278, 35.278, 44.4) / (20, 20, 15, 7, 5, 5),
-    # which the authors flagged as uncertain: the simulator must not grant torque the motors do not have.
+    # (30, 40, 30, 15, 10, 10) (arx5-sdk). Chosen over the official sim's (35.278, 35.278, 44.4) and
+    # (20, 20, 15, 7, 5, 5), which the authors flagged as uncertain: the simulator must not grant torque the
+    # motors do not have.
     torque_limit_nm=(23.7, 23.7, 45.43) * 4 + (30.0, 40.0, 30.0, 15.0, 10.0, 10.0),
     # Joint ranges, rad: Go2 from Menagerie; arm from the official URDF (the ranges the official WBC was trained
     # with; the arm's hardware limits from arx5-sdk are narrower on joints 1-3 and apply in the gateway).
@@ -59,6 +61,9 @@ SPEC = RobotSpec(
         (-math.pi, math.pi), (0.0, 3.665), (0.0, math.pi),
         (-math.pi / 2, math.pi / 2), (-math.pi / 2, math.pi / 2), (-math.pi / 2, math.pi / 2),
     ),
+    # Executors (sim, gateway) clip commanded gains to [0, ratio x the spec gains]: a command can stiffen a joint
+    # within the training's kp/kd randomisation range (x0.5-1.5) and a little beyond, not arbitrarily.
+    gain_limit_ratio=2.0,
     # q* = action_scale * a + default offset (facts/wbc-training.md).
     action_scale=0.25,
     total_mass_kg=18.879,  # official; the MJCF sums to 18.877
@@ -74,5 +79,6 @@ SPEC = RobotSpec(
     termination_bodies=("base",) + tuple(f"{leg}_{p}" for leg in LEGS for p in ("hip", "thigh"))
     + ("arm_base", "link1", "link2", "link3", "link4", "link5"),
     gripper_width_range_m=(0.0, 0.088),
+    payload_body="payload",
     home_keyframe="home",
 )

@@ -1,0 +1,134 @@
+"""The wrist camera: renders a robot's view headless (EGL) and encodes it as JPEG, in its own thread.
+
+The simulation loop hands over snapshots (qpos + capture stamp) and never waits: a snapshot not yet rendered is
+replaced by a newer one, so a slow renderer lowers the camera rate, not the physics rate.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import mujoco
+import numpy as np
+from umi_sim.model import RobotModel
+
+from umi_core import msgs
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Snapshot:
+    qpos: np.ndarray
+    stamp_ns: int
+
+
+class WristCamera:
+    """Renders ``model``'s wrist camera at width x height; ``publish(robot_index, image)`` gets each frame.
+
+    ``threaded=False`` renders inside ``submit`` instead (benchmarks: every frame asked for is rendered)."""
+
+    def __init__(self, model: RobotModel, width_px: int, height_px: int, jpeg_quality: int,
+                 publish: Callable[[int, msgs.CompressedImage], None], n_robots: int = 1, threaded: bool = True):
+        vis = model.mj.vis.global_
+        if width_px > vis.offwidth or height_px > vis.offheight:
+            raise ValueError(f"camera size {width_px}x{height_px} exceeds the scene's offscreen buffer "
+                             f"{vis.offwidth}x{vis.offheight} (scene.xml <visual><global offwidth/offheight>)")
+        self.model = model
+        self.width_px, self.height_px = width_px, height_px
+        self._quality = [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality)]
+        self._publish = publish
+        self._pending: list[Snapshot | None] = [None] * n_robots
+        self._cond = threading.Condition()
+        self._stop = False
+        fx, fy, cx, cy = model.spec.camera.intrinsics_px(width_px, height_px)
+        self._intrinsics = msgs.CameraIntrinsics(fx_px=fx, fy_px=fy, cx_px=cx, cy_px=cy, distortion_model="none")
+        self.frames = 0
+        self.render_ms = 0.0  # exponential average of render + encode time
+        self.error: str | None = None
+        self._threaded = threaded
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._ready = threading.Event()
+            self._thread = threading.Thread(target=self._run, name="umi-sim-camera", daemon=True)
+            self._thread.start()
+            self._ready.wait(30.0)
+        else:
+            self._open()
+        if self.error:
+            raise RuntimeError(self.error)
+
+    def submit(self, robot_index: int, qpos: np.ndarray, stamp_ns: int) -> None:
+        if not self._threaded:
+            self._render(robot_index, Snapshot(qpos, stamp_ns))
+            return
+        with self._cond:
+            self._pending[robot_index] = Snapshot(qpos.copy(), stamp_ns)
+            self._cond.notify()
+
+    def _open(self) -> bool:
+        # The GL context belongs to the thread that creates it: it is created and used in one thread only.
+        try:
+            self._renderer = mujoco.Renderer(self.model.mj, self.height_px, self.width_px)
+            self._data = mujoco.MjData(self.model.mj)
+            return True
+        except Exception as exc:
+            self.error = (f"cannot render the wrist camera headless ({exc}); install EGL (Debian: libegl1 "
+                          "libgl1-mesa-dri) or set MUJOCO_GL=osmesa, or set camera_rate_hz: 0")
+            return False
+
+    def _render(self, robot_index: int, snap: Snapshot) -> None:
+        t0 = time.perf_counter()
+        data, renderer = self._data, self._renderer
+        data.qpos[:] = snap.qpos
+        mujoco.mj_kinematics(self.model.mj, data)
+        mujoco.mj_camlight(self.model.mj, data)
+        renderer.update_scene(data, camera=self.model.spec.camera.name)
+        rgb = renderer.render()
+        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), self._quality)
+        if not ok:
+            log.warning("JPEG encoding of a camera frame failed")
+            return
+        img = msgs.CompressedImage(format="jpeg", data=jpeg.tobytes(), width_px=self.width_px,
+                                   height_px=self.height_px, frame_id=self.model.spec.camera.frame_id)
+        img.intrinsics.CopyFrom(self._intrinsics)
+        img.header.stamp_ns = snap.stamp_ns
+        self._publish(robot_index, img)
+        self.frames += 1
+        dt_ms = (time.perf_counter() - t0) * 1e3
+        self.render_ms = dt_ms if self.frames == 1 else 0.9 * self.render_ms + 0.1 * dt_ms
+
+    def _run(self) -> None:
+        opened = self._open()
+        self._ready.set()
+        if not opened:
+            return
+        while True:
+            with self._cond:
+                while not self._stop and not any(p is not None for p in self._pending):
+                    self._cond.wait()
+                if self._stop:
+                    break
+                jobs = [(i, p) for i, p in enumerate(self._pending) if p is not None]
+                self._pending = [None] * len(self._pending)
+            for robot_index, snap in jobs:
+                try:
+                    self._render(robot_index, snap)
+                except Exception:  # a bad frame must not end the camera
+                    log.exception("rendering a wrist camera frame failed")
+        self._renderer.close()
+
+    def close(self) -> None:
+        if self._thread is None:
+            if not self.error:
+                self._renderer.close()
+            return
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(timeout=5.0)
