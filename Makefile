@@ -4,10 +4,10 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# Extras the tests need; later issues add sim/train/desktop as their tests arrive.
-TEST_EXTRAS ?= dev
-# Debian packages needed by the installed extras (none yet: the bus, launcher and recorder are pure Python wheels).
-APT_PACKAGES ?=
+# Extras the tests need: the simulator (MuJoCo, MuJoCo Warp on the CPU) and the robot side (odometry's Socket.IO).
+TEST_EXTRAS ?= dev,sim,robot
+# Debian packages for headless rendering of the wrist camera (EGL with Mesa's software rasteriser).
+APT_PACKAGES ?= libegl1 libegl-mesa0 libgl1-mesa-dri
 
 STAMP := $(VENV)/.installed-$(TEST_EXTRAS)
 
@@ -32,7 +32,7 @@ demo: $(STAMP)
 	$(BIN)/umi demo compose/sim.yaml
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests tools
+	$(BIN)/ruff check src tests tools services robots
 	$(BIN)/python -m pytest -q
 
 # Regenerate src/umi_msgs from proto/ (tests fail if the committed code drifts from this).
@@ -40,7 +40,7 @@ proto: $(STAMP)
 	$(BIN)/python -m umi_core.protogen
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests tools
+	$(BIN)/ruff check src tests tools services robots
 
 clean:
 	rm -rf $(VENV) .pytest_cache

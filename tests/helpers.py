@@ -120,6 +120,18 @@ def stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> str:
     return err
 
 
+def terminate(proc: subprocess.Popen, timeout_s: float = 10.0) -> str:
+    """SIGTERM a service process (its clean stop), SIGKILL if it does not exit; return what it printed."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out or ""
+
+
 def wait_for(predicate, timeout_s: float, interval_s: float = 0.02, what: str = "condition"):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -12,6 +12,7 @@ import mujoco
 import mujoco_warp as mjw
 import numpy as np
 import warp as wp
+
 from umi_sim.backend import Backend
 from umi_sim.model import FREE_QPOS, FREE_QVEL, RobotModel
 from umi_sim.pd import PdTargets

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import cv2
 import mujoco
 import numpy as np
-from umi_sim.model import RobotModel
 
 from umi_core import msgs
+from umi_sim.model import RobotModel
 
 log = logging.getLogger(__name__)
 

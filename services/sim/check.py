@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
 from umi_robots import load_spec
 from umi_sim.backend import make_backend
 from umi_sim.model import RobotModel

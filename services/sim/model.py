@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
 from umi_robots import RobotSpec, load_spec
 
 FREE_QPOS = 7  # a free joint's qpos: position (3) + quaternion (4)

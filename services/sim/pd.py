@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from umi_robots import RobotSpec
 
 from umi_core import msgs
+from umi_robots import RobotSpec
 
 Mode = msgs.JointCommand.Mode
 

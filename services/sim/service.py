@@ -25,13 +25,13 @@ from typing import Literal
 
 import numpy as np
 from pydantic import Field, model_validator
-from umi_sim.backend import Backend, RobotState, make_backend
-from umi_sim.model import RobotModel
-from umi_sim.pd import CommandChecker, CommandRejected, PdTargets
 
 from umi_core import msgs
 from umi_core.clock import now_ns
 from umi_core.service import Service, ServiceConfig, Tick
+from umi_sim.backend import Backend, RobotState, make_backend
+from umi_sim.model import RobotModel
+from umi_sim.pd import CommandChecker, CommandRejected, PdTargets
 
 MAX_STEPS_PER_QUERY = 20_000  # 100 s at 5 ms: one lockstep query may not freeze the service for longer
 MAX_CATCH_UP_S = 0.25  # real time: beyond this lag the sim stops catching up (and its real-time factor drops)
