@@ -5,9 +5,9 @@ The bound: both integrate the same model with the same solver settings; what dif
 arithmetic and the order of floating-point operations. Standing still they agree to ~1e-6 rad; with the robot
 moving, rounding differences grow through the contacts (a foot lifting off a step earlier): measured here at
 8e-4 rad per joint and 2e-4 m for base and TCP (printed by ``test_backends_agree_over_two_seconds`` with -s).
-We bound at 5 mrad per joint and 5 mm / 10 mrad for the base and TCP: several times what float32 causes, an
-order of magnitude below what a real modelling difference (a wrong gain, a missing sensor, a different
-timestep: centimetres within 2 s) would cause.
+We bound at 5 mrad per joint and 5 mm / 10 mrad for the base and TCP: several times what float32 causes, and
+far below what a real modelling difference causes: the same run on the CPU backend with 20 % stiffer gains
+differs by 0.17 rad per joint and 3.9 cm at the base within the 2 s.
 """
 
 from __future__ import annotations
