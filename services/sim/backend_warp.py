@@ -17,7 +17,8 @@ from umi_sim.backend import Backend
 from umi_sim.model import FREE_QPOS, FREE_QVEL, RobotModel
 from umi_sim.pd import PdTargets
 
-wp.config.quiet = True
+wp.config.quiet = True  # no start-up banner
+wp.config.log_level = wp.LOG_WARNING  # no line per kernel module loaded
 
 # Per-world contact and constraint capacity: 4 feet with condim 3 (pyramidal: 4 rows each), a few more contacts
 # when something else touches, joint limits and friction loss rows (one per joint). Sized with room to spare.

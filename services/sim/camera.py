@@ -31,10 +31,11 @@ class Snapshot:
 class WristCamera:
     """Renders ``model``'s wrist camera at width x height; ``publish(robot_index, image)`` gets each frame.
 
-    ``threaded=False`` renders inside ``submit`` instead (benchmarks: every frame asked for is rendered)."""
+    ``blocking=True`` makes ``submit`` wait until its frame is published (lockstep mode and benchmarks: every frame
+    asked for is rendered, at the simulated time it was asked for)."""
 
     def __init__(self, model: RobotModel, width_px: int, height_px: int, jpeg_quality: int,
-                 publish: Callable[[int, msgs.CompressedImage], None], n_robots: int = 1, threaded: bool = True):
+                 publish: Callable[[int, msgs.CompressedImage], None], n_robots: int = 1, blocking: bool = False):
         vis = model.mj.vis.global_
         if width_px > vis.offwidth or height_px > vis.offheight:
             raise ValueError(f"camera size {width_px}x{height_px} exceeds the scene's offscreen buffer "
@@ -51,25 +52,23 @@ class WristCamera:
         self.frames = 0
         self.render_ms = 0.0  # exponential average of render + encode time
         self.error: str | None = None
-        self._threaded = threaded
-        self._thread: threading.Thread | None = None
-        if threaded:
-            self._ready = threading.Event()
-            self._thread = threading.Thread(target=self._run, name="umi-sim-camera", daemon=True)
-            self._thread.start()
-            self._ready.wait(30.0)
-        else:
-            self._open()
+        self._blocking = blocking
+        self._submitted = self._done = 0  # jobs handed over / finished (blocking mode waits for its own)
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="umi-sim-camera", daemon=True)
+        self._thread.start()
+        self._ready.wait(30.0)
         if self.error:
             raise RuntimeError(self.error)
 
     def submit(self, robot_index: int, qpos: np.ndarray, stamp_ns: int) -> None:
-        if not self._threaded:
-            self._render(robot_index, Snapshot(qpos, stamp_ns))
-            return
         with self._cond:
             self._pending[robot_index] = Snapshot(qpos.copy(), stamp_ns)
-            self._cond.notify()
+            self._submitted += 1
+            mine = self._submitted
+            self._cond.notify_all()
+            if self._blocking:
+                self._cond.wait_for(lambda: self._done >= mine or self._stop, timeout=10.0)
 
     def _open(self) -> bool:
         # The GL context belongs to the thread that creates it: it is created and used in one thread only.
@@ -116,19 +115,19 @@ class WristCamera:
                     break
                 jobs = [(i, p) for i, p in enumerate(self._pending) if p is not None]
                 self._pending = [None] * len(self._pending)
+                submitted = self._submitted
             for robot_index, snap in jobs:
                 try:
                     self._render(robot_index, snap)
                 except Exception:  # a bad frame must not end the camera
                     log.exception("rendering a wrist camera frame failed")
+            with self._cond:
+                self._done = submitted
+                self._cond.notify_all()
         self._renderer.close()
 
     def close(self) -> None:
-        if self._thread is None:
-            if not self.error:
-                self._renderer.close()
-            return
         with self._cond:
             self._stop = True
-            self._cond.notify()
+            self._cond.notify_all()
         self._thread.join(timeout=5.0)

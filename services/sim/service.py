@@ -192,18 +192,20 @@ class SimService(Service):
         self.timeout_steps = max(1, round(cfg.command_timeout_s / dt))
         self.publish_every = max(1, round(1.0 / (cfg.rate_hz * dt)))
         self.camera_every = max(1, round(1.0 / (cfg.camera_rate_hz * dt))) if cfg.camera_rate_hz else 0
-        self.robots = [SimRobot(self, rid, i) for i, rid in enumerate(robot_ids)]
+        self._epoch_ns = now_ns()
+        self._wall_start_s = time.monotonic()
+        self._rtf = 0.0
+        self._rtf_window: collections.deque[tuple[float, float]] = collections.deque(maxlen=400)
         self.camera = None
+        self.robots: list[SimRobot] = []
         if cfg.camera_rate_hz:
             from umi_sim.camera import WristCamera
 
             self.camera = WristCamera(self.model, cfg.camera_width_px, cfg.camera_height_px, cfg.jpeg_quality,
                                       publish=lambda i, img: self.robots[i].camera_pub.publish(img),
-                                      n_robots=len(self.robots))
-        self._epoch_ns = now_ns()
-        self._wall_start_s = time.monotonic()
-        self._rtf = 0.0
-        self._rtf_window: collections.deque[tuple[float, float]] = collections.deque(maxlen=400)
+                                      n_robots=len(robot_ids), blocking=cfg.lockstep)
+        # Last: their subscribers and queryables may be called at once.
+        self.robots = [SimRobot(self, rid, i) for i, rid in enumerate(robot_ids)]
         self._publish_all()
         if cfg.lockstep:
             self.cfg.rate_hz = None  # the runtime's loop is not used: sim/step queries drive the simulation

@@ -1,0 +1,215 @@
+"""The simulator service in lockstep mode: deterministic stepping, control latency, perturbations, several robots."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+import pytest
+from helpers import REPO_ROOT, child_env, free_port, terminate, wait_for
+
+from umi_core import msgs
+from umi_core.bus import Bus, QueryError, zenoh_config
+from umi_robots import load_spec
+
+SPEC = load_spec()
+
+COMPOSE = """
+name: simtest
+robot: {robot}
+network:
+  hosts:
+    local: {{mode: peer, listen: ["tcp/127.0.0.1:{port}"]}}
+services:
+  sim:
+    host: local
+    run: umi_sim.service:SimService
+    params: {params}
+"""
+
+
+class Sim:
+    """A simulator process and a bus to reach it."""
+
+    def __init__(self, tmp_path, params: str, robot: str = "lock"):
+        port = free_port()
+        path = tmp_path / f"sim-{port}.yaml"
+        path.write_text(COMPOSE.format(robot=robot, port=port, params=params))
+        self.proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "sim"], cwd=REPO_ROOT,
+                                     env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.bus = Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot=robot, source="test")
+
+    def step(self, n: int, robot: str | None = None) -> msgs.SimClock:
+        return self.bus.call("sim/step", msgs.SimStepRequest(steps=n), timeout_s=60.0,
+                             **({"robot": robot} if robot else {}))
+
+    def perturb(self, p: msgs.SimPerturbation, robot: str | None = None) -> msgs.SimPerturbationReply:
+        return self.bus.call("sim/perturb", p, timeout_s=10.0, **({"robot": robot} if robot else {}))
+
+    def wait_ready(self, robot: str | None = None) -> None:
+        def answered():
+            try:
+                return self.step(1, robot)
+            except QueryError:
+                return None
+        wait_for(answered, 120.0, interval_s=0.5, what="the simulator answering sim/step")
+
+    def close(self) -> str:
+        self.bus.close()
+        return terminate(self.proc)
+
+
+@pytest.fixture
+def lockstep_sim(tmp_path):
+    sim = Sim(tmp_path, "{backend: mujoco, lockstep: true, camera_rate_hz: 10, control_latency_s: 0.02}")
+    try:
+        sim.wait_ready()
+        yield sim
+    finally:
+        print(sim.close())
+
+
+def _push(vx: float) -> msgs.SimPerturbation:
+    p = msgs.SimPerturbation()
+    p.push.linear_mps.x = vx
+    return p
+
+
+def test_lockstep_publishes_on_simulated_time_and_is_deterministic(tmp_path, lockstep_sim):
+    sim = lockstep_sim
+    states, truths, images = [], [], []
+    sim.bus.subscriber("joints/state", callback=states.append)
+    sim.bus.subscriber("sim/truth", callback=truths.append)
+    sim.bus.subscriber("camera/wrist", callback=images.append)
+    time.sleep(0.3)
+    start = sim.step(1)
+    clock = sim.step(200)
+    assert clock.lockstep and clock.step == start.step + 200
+    assert clock.sim_time_s == pytest.approx(start.sim_time_s + 1.0)
+    wait_for(lambda: len(states) >= 200 and len(images) >= 10, 10.0, what="a simulated second of messages")
+    # Stamps are simulated time: multiples of the 5 ms physics step. (joints/state has the control QoS, newest
+    # wins: a burst of 200 messages in a fraction of a second may lose one, which its seq gap counts.)
+    steps = np.diff(np.array([m.header.stamp_ns for m in states[-200:]]))
+    assert (steps % 5_000_000 == 0).all() and np.mean(steps == 5_000_000) > 0.95
+    # Camera frames: JPEG of the configured size, stamped on simulated time at 10 Hz.
+    img = cv2.imdecode(np.frombuffer(images[-1].data, np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (224, 224, 3) and images[-1].intrinsics.fx_px == pytest.approx(112.0)
+    assert (images[-1].header.stamp_ns - images[-2].header.stamp_ns) == 100_000_000
+
+    # Same perturbation at the same step in a second simulator: the same state, bit for bit.
+    # (Steps so far: 1 in wait_ready, 1 + 200 here.)
+    sim.perturb(_push(0.5))
+    end = sim.step(100)
+    wait_for(lambda: truths and truths[-1].sim_time_s == pytest.approx(end.sim_time_s), 5.0)
+    other = Sim(tmp_path, "{backend: mujoco, lockstep: true, camera_rate_hz: 0}", robot="lock2")
+    try:
+        other.wait_ready()  # 1 step
+        other_truths = []
+        other.bus.subscriber("sim/truth", callback=other_truths.append)
+        time.sleep(0.3)
+        other.step(201)
+        other.perturb(_push(0.5))
+        other.step(100)
+        wait_for(lambda: other_truths and other_truths[-1].sim_time_s == pytest.approx(truths[-1].sim_time_s), 5.0)
+        assert other_truths[-1].base_in_world == truths[-1].base_in_world
+    finally:
+        other.close()
+
+
+def test_commands_take_effect_after_the_control_latency(lockstep_sim):
+    sim = lockstep_sim
+    state = sim.bus.subscriber("joints/state")
+    sim.step(40)
+    hold_effort = np.array(wait_for(lambda: state.latest, 5.0).effort_nm)
+    cmd = msgs.JointCommand(mode=msgs.JointCommand.MODE_POSITION, joint_order_crc32=SPEC.joint_order_crc32)
+    target = SPEC.array("default_joint_pos_rad").copy()
+    target[12] += 0.4  # arm joint1
+    cmd.position_rad.extend(target.tolist())
+    sim.bus.publisher("joints/command").publish(cmd)
+    time.sleep(0.5)  # simulated time stands still: the command arrives at this step
+    received = state.stats.received
+    sim.step(3)  # 15 ms < 20 ms latency: still the old targets
+    m = wait_for(lambda: state.stats.received >= received + 3 and state.latest, 5.0)
+    assert abs(m.effort_nm[12] - hold_effort[12]) < 1.0
+    sim.step(2)  # 25 ms: the command acts
+    m = wait_for(lambda: state.stats.received >= received + 5 and state.latest, 5.0)
+    assert m.effort_nm[12] > hold_effort[12] + 10.0  # kp 100 x 0.4 rad, clipped at 30 N m
+
+
+def _at(sub, clock: msgs.SimClock):
+    """The subscriber's message of the simulated time ``clock`` says (lockstep: it is the last one published)."""
+    return wait_for(lambda: (m := sub.latest) is not None and abs(_sim_time_of(m) - clock.sim_time_s) < 1e-9 and m,
+                    5.0, what=f"the message of t={clock.sim_time_s}")
+
+
+def _sim_time_of(m) -> float:
+    return m.sim_time_s if isinstance(m, msgs.SimTruth) else (m.header.stamp_ns - _EPOCH[m.header.source]) / 1e9
+
+
+_EPOCH: dict[str, int] = {}
+
+
+def test_perturbations_act_and_bad_ones_are_refused(lockstep_sim):
+    sim = lockstep_sim
+    truth = sim.bus.subscriber("sim/truth")
+    state = sim.bus.subscriber("joints/state")
+    clock = sim.step(200)  # settle
+    before = _at(truth, clock)
+    # joints/state carries no sim time: its stamp is the epoch + sim time; learn the epoch from this pair.
+    wait_for(lambda: state.latest and state.latest.header.seq == truth.latest.header.seq, 5.0)
+    _EPOCH["sim"] = state.latest.header.stamp_ns - round(before.sim_time_s * 1e9)
+    weight_n = sum(state.latest.foot_force_n)
+
+    p = msgs.SimPerturbation()
+    p.payload.mass_kg = 2.0
+    assert sim.perturb(p).applied
+    loaded = _at(state, sim.step(400))
+    assert sum(loaded.foot_force_n) - weight_n == pytest.approx(2.0 * 9.81, abs=8.0)
+
+    assert sim.perturb(_push(1.0)).applied
+    after = _at(truth, sim.step(1))
+    assert after.base_twist.linear_mps.x > 0.7  # base frame, the robot faces +x
+
+    p = msgs.SimPerturbation()
+    p.teleport.offset_m.y = 0.5
+    p.teleport.yaw_rad = 0.3
+    assert sim.perturb(p).applied
+    moved = _at(truth, sim.step(1))
+    assert moved.base_in_world.position_m.y - after.base_in_world.position_m.y == pytest.approx(0.5, abs=0.02)
+
+    p = msgs.SimPerturbation()
+    p.friction.sliding = 0.3
+    assert sim.perturb(p).applied
+    p.friction.sliding = 50.0
+    reply = sim.perturb(p)
+    assert not reply.applied and "friction" in reply.error
+    reply = sim.perturb(msgs.SimPerturbation())
+    assert not reply.applied and "names no perturbation" in reply.error
+    with pytest.raises(QueryError, match="steps must be"):
+        sim.step(10**6)
+
+
+def test_warp_backend_serves_several_robots(tmp_path):
+    # MuJoCo Warp on the CPU (slow, ~15-20 ms a step, but the same code as on a GPU): two robots, one world each.
+    sim = Sim(tmp_path, "{backend: warp, device: cpu, robots: [w0, w1], lockstep: true, camera_rate_hz: 0}",
+              robot="w0")
+    try:
+        sim.wait_ready(robot="w0")
+        truths = {r: sim.bus.subscriber("sim/truth", robot=r) for r in ("w0", "w1")}
+        states = {r: sim.bus.subscriber("joints/state", robot=r) for r in ("w0", "w1")}
+        time.sleep(0.3)
+        sim.step(20, robot="w1")  # stepping through either robot's key steps the whole simulator
+        for r in ("w0", "w1"):
+            m = wait_for(lambda r=r: states[r].latest, 10.0, what=f"joints/state of {r}")
+            assert len(m.position_rad) == 18 and m.joint_order_crc32 == SPEC.joint_order_crc32
+        assert sim.perturb(_push(1.0), robot="w1").applied
+        clock = sim.step(1, robot="w0")
+        t0, t1 = (wait_for(lambda r=r: (m := truths[r].latest) and abs(m.sim_time_s - clock.sim_time_s) < 1e-6 and m,
+                           5.0, what=f"sim/truth of {r}") for r in ("w0", "w1"))
+        # Only w1 was pushed (both are still settling from the drop onto their feet, alike).
+        assert t1.base_twist.linear_mps.x - t0.base_twist.linear_mps.x > 0.7
+    finally:
+        print(sim.close())
