@@ -37,4 +37,4 @@ services:
     restart: on-failure
     params:
       output: .umi/recordings/sim-{time}.mcap
-      streams: [joints/state, joints/command, odom/pose, ee/state, ee/trajectory, sim/truth, svc/status]
+      streams: [joints/state, joints/command, odom/pose, ee/state, ee/trajectory, camera/wrist, sim/truth, sim/clock, svc/status]

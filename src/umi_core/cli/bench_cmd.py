@@ -41,3 +41,29 @@ def bus(
     table.add_row("ratio typed/raw", f"{result.ratio_p50:.3f}", f"{result.ratio_p99:.3f}")
     table.add_row("ratio typed/protobuf", f"{result.ratio_p50_vs_protobuf:.3f}", "")
     console.print(table)
+
+
+@bench_app.command()
+def sim(
+    seconds: Annotated[float, typer.Option(help="simulated seconds per real-time-factor run")] = 5.0,
+    warp_worlds: Annotated[str, typer.Option(help="MuJoCo Warp world counts, comma-separated ('' = none)")] = "1,64",
+    device: Annotated[str | None, typer.Option(help="warp device: cuda:0, cpu (default: a GPU if present)")] = None,
+    cpu_rtf: Annotated[bool, typer.Option("--cpu-rtf/--no-cpu-rtf", help="measure the CPU service")] = True,
+    as_json: JsonOpt = False,
+) -> None:
+    """Simulator speed: CPU real-time factor (camera off/on) and MuJoCo Warp steps/s per world count."""
+    try:
+        from umi_sim.bench import run_sim_bench
+    except ImportError as exc:
+        raise typer.BadParameter(f"the simulator is not installed ({exc}): pip install -e '.[sim]'") from None
+    worlds = [int(w) for w in warp_worlds.split(",") if w.strip()]
+    with console.status("measuring the simulator"):
+        result = run_sim_bench(seconds, worlds, device=device, cpu_rtf=cpu_rtf)
+    result["machine"] = platform.node()
+    if as_json:
+        print(json.dumps(result))
+        return
+    table = Table("measure", "value", title="umi bench sim")
+    for k, v in result.items():
+        table.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+    console.print(table)

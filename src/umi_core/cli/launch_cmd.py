@@ -31,6 +31,7 @@ from umi_core.cli.common import (
 )
 from umi_core.compose import Compose, ComposeError, load
 from umi_core.record import read_messages
+from umi_core.streams import STREAMS
 
 ComposeArg = Annotated[Path, typer.Argument(help="compose file, e.g. compose/sim.yaml")]
 SetOpt = Annotated[
@@ -39,7 +40,20 @@ SetOpt = Annotated[
 ]
 
 # `umi demo`: how long the composition may take until every service is live.
-DEMO_START_TIMEOUT_S = 30.0
+DEMO_START_TIMEOUT_S = 60.0  # the simulator loads its model and opens a GL context first
+
+
+def _print_streams(report: dict[str, Any]) -> None:
+    table = Table("stream", "Hz", "nominal Hz", title="streams (over the last 2 s)", box=box.SIMPLE)
+    for name, rate in sorted(report.get("stream_rates_hz", {}).items()):
+        nominal = STREAMS[name].rate_hz
+        table.add_row(name, f"{rate:.1f}", f"{nominal:g}" if nominal else "-")
+    console.print(table)
+    robot = report.get("robot")
+    if robot:
+        contacts = ", ".join(robot["non_foot_contacts"]) or "feet only"
+        console.print(f"robot: trunk at {robot['trunk_height_m']:.3f} m after {robot['sim_time_s']:g} s simulated, "
+                      f"touching the ground with: {contacts}", highlight=False)
 
 
 @app.command()
@@ -243,9 +257,21 @@ def demo(
                     highlight=False,
                 )
             else:
+                # Watch every registry stream of this robot while it runs: what `umi topic hz` would show.
+                watched = {name: bus.subscriber(name, robot=comp.robot) for name in STREAMS if name != "svc/status"}
                 end = time.monotonic() + duration_s
                 while time.monotonic() < end and not _crashed(comp):
                     time.sleep(min(0.25, max(0.0, end - time.monotonic())))
+                report["stream_rates_hz"] = {
+                    name: round(sub.stats.snapshot().rate_hz, 1) for name, sub in watched.items() if sub.stats.received
+                }
+                truth = watched["sim/truth"].latest
+                if truth is not None:
+                    report["robot"] = {"trunk_height_m": round(truth.base_in_world.position_m.z, 3),
+                                       "non_foot_contacts": list(truth.non_foot_contacts),
+                                       "sim_time_s": round(truth.sim_time_s, 2)}
+                if not as_json:
+                    _print_streams(report)
             report["crashed"] = _crashed(comp)
             rows = ours(launcher.status(bus, timeout_s=1.0))
             report["status_end"] = rows
