@@ -8,7 +8,7 @@
     <headlight diffuse="0.6 0.6 0.6" ambient="0.35 0.35 0.35" specular="0 0 0"/>
     <global offwidth="640" offheight="480"/>
     <!-- Headless rendering is software (llvmpipe) on machines without a GPU: no shadows, no multisampling and
-         no floor reflection take a 224x224 frame from ~136 ms to ~10 ms there (umi bench sim). -->
+         no floor reflection make it about ten times faster there (render time: umi bench sim). -->
     <quality shadowsize="0" offsamples="0"/>
   </visual>
 
