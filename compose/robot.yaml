@@ -18,8 +18,15 @@ network:
 
 netem: []
 
-# The robot services (robot_gateway, odom, wbc) are added by their issues; the recorder keeps a log of every run.
+# The robot services robot_gateway and wbc are added by their issues; the recorder keeps a log of every run.
 services:
+  odom:                         # the iPhoneVIO app on the robot's rear connects here over USB-C Ethernet
+    host: robot
+    run: umi_odom.service:OdomService
+    restart: always
+    params:
+      source: iphone
+      iphone: {port: 5555}      # the app's default; the phone's mount is configured in umi_odom.iphone
   recorder:
     host: robot
     run: umi_core.record:RecorderService

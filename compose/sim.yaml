@@ -31,6 +31,13 @@ services:
       control_latency_s: 0.02   # as in training
       command_timeout_s: 0.25   # then damping
       camera_rate_hz: 15
+  odom:                         # the task frame: sim truth as a pose estimate -> odom/pose
+    host: local
+    run: umi_odom.service:OdomService
+    restart: on-failure
+    params:
+      source: sim
+      sim: {latency_s: 0.01}    # the pose latency the WBC is trained with; 0.14 imitates the iPhone
   recorder:
     host: local
     run: umi_core.record:RecorderService

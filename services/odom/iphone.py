@@ -28,6 +28,7 @@ import base64
 import binascii
 import logging
 import math
+import socket
 import struct
 import threading
 import time
@@ -246,30 +247,40 @@ class IphoneSource:
                 m = self.handle_payload(data, receive_ns)
                 if m is not None:
                     self._emit(m)
-            except Exception:  # never let an error reach python-socketio, which would drop the phone
+            except Exception as exc:  # never let an error reach python-socketio, which would drop the phone
                 self.handler_errors += 1
-                log.exception("handling an iPhone update failed; the connection stays up")
+                self._rl.warning("handler", "handling an iPhone update failed (%r); the connection stays up", exc)
 
         @sio.on("*")
         def other(event, sid, *args):
             self.other_events += 1
-            self._rl.warning(f"event:{event}", "ignored Socket.IO event %r from the iPhone (only 'update' is used)",
-                             event)
+            # One log topic for all: the event name comes from the peer and must not grow the limiter's table.
+            self._rl.warning("other_event", "ignored Socket.IO event %r from the iPhone (only 'update' is used)",
+                             str(event)[:64])
 
         class QuietHandler(WSGIRequestHandler):
             # Werkzeug logs every polling request at INFO (60/s) and the bytes a closed WebSocket leaves behind.
             def log(self, type, message, *args):
                 log.debug("http: " + message, *args)
 
+        # We bind the socket ourselves: Werkzeug answers a taken port with sys.exit(1) and two lines on stderr.
+        listener = socket.socket(socket.AF_INET6 if ":" in self.cfg.host else socket.AF_INET, socket.SOCK_STREAM)
         try:
-            self._server = make_server(self.cfg.host, self.cfg.port, socketio.WSGIApp(sio), threaded=True,
-                                       request_handler=QuietHandler)
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as http.server does
+            listener.bind((self.cfg.host, self.cfg.port))
+            listener.listen(128)
         except OSError as exc:
+            listener.close()
             from umi_core.compose import ComposeError
 
             raise ComposeError(
                 f"iphone: cannot listen on {self.cfg.host}:{self.cfg.port} ({exc.strerror}); is another odom "
                 "running? Set iphone.port (and the app's port) to a free one") from None
+        try:
+            self._server = make_server(self.cfg.host, self.cfg.port, socketio.WSGIApp(sio), threaded=True,
+                                       request_handler=QuietHandler, fd=listener.fileno())
+        finally:
+            listener.close()  # Werkzeug works on its own duplicate of the descriptor
         self._thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2},
                                         name="odom-iphone-http", daemon=True)
         self._thread.start()
@@ -277,7 +288,7 @@ class IphoneSource:
 
     @property
     def port(self) -> int:
-        return self._server.server_port if self._server is not None else self.cfg.port
+        return self._server.port if self._server is not None else self.cfg.port
 
     def stop(self) -> None:
         if self._server is not None:

@@ -242,6 +242,7 @@ class NatNetSource:
         self.skipped = dict.fromkeys(SKIP_REASONS, 0)
         self.frames = 0
         self.accepted = 0
+        self.handler_errors = 0
         self._last_frame: int | None = None
         self._latency_ns = int(round(cfg.latency_s * 1e9))
         axes = Y_UP_TO_TASK if cfg.up_axis == "y" else np.eye(3)
@@ -370,12 +371,13 @@ class NatNetSource:
                         data = key.fileobj.recv(65536)
                     except OSError:
                         continue  # e.g. ICMP port unreachable from a previous send, reported on the next recv
-                    m = self.handle_datagram(data, time.time_ns())
-                    if m is not None:
-                        try:
+                    try:
+                        m = self.handle_datagram(data, time.time_ns())
+                        if m is not None:
                             self._emit(m)
-                        except Exception:  # a failing consumer must not end the receive loop
-                            log.exception("handling a NatNet pose failed")
+                    except Exception as exc:  # a bug on one datagram must not end the receive loop
+                        self.handler_errors += 1
+                        self._rl.warning("handler", "handling a NatNet datagram failed: %r", exc)
         except Exception:
             if not self._stop.is_set():
                 log.exception("the NatNet receive loop failed")
@@ -395,6 +397,6 @@ class NatNetSource:
 
     def metrics(self) -> dict[str, float]:
         out = {f"natnet_{r}": n for r, n in self.skipped.items()}
-        out.update(natnet_frames=self.frames, natnet_accepted=self.accepted,
-                   natnet_version=self.version[0] + self.version[1] / 10)
+        out.update(natnet_frames=self.frames, natnet_accepted=self.accepted, natnet_handler_errors=self.handler_errors,
+                   natnet_version_major=self.version[0], natnet_version_minor=self.version[1])
         return out

@@ -21,6 +21,7 @@ def main() -> None:
     from umi_core.cli import (  # noqa: F401
         bench_cmd,
         launch_cmd,  # noqa: F401
+        odom_cmd,  # noqa: F401
         record_cmd,  # noqa: F401
         sim_cmd,  # noqa: F401
         topic,
