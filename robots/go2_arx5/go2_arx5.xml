@@ -14,7 +14,8 @@ Values in this file that spec.py also states (ranges, torque limits, default pos
 tests/test_robot_model.py: the spec is the source of truth, this file must agree with it. -->
 <mujoco model="go2_arx5">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" integrator="implicitfast" cone="pyramidal" iterations="20" ls_iterations="10"/>
+  <!-- ls_iterations 20: with 10, MuJoCo Warp at 4096 worlds reported worlds hitting the line-search limit. -->
+  <option timestep="0.005" integrator="implicitfast" cone="pyramidal" iterations="20" ls_iterations="20"/>
 
   <default>
     <default class="go2_arx5">
