@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -35,7 +36,7 @@ class Sim:
     """A simulator process and a bus to reach it."""
 
     def __init__(self, tmp_path, params: str, robot: str = "lock"):
-        port = free_port()
+        self.port = port = free_port()
         path = tmp_path / f"sim-{port}.yaml"
         path.write_text(COMPOSE.format(robot=robot, port=port, params=params))
         self.proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "sim"], cwd=REPO_ROOT,
@@ -213,3 +214,27 @@ def test_warp_backend_serves_several_robots(tmp_path):
         assert t1.base_twist.linear_mps.x - t0.base_twist.linear_mps.x > 0.7
     finally:
         print(sim.close())
+
+
+def test_cli_steps_and_perturbs_a_lockstep_simulator(lockstep_sim):
+    from helpers import umi_cli
+
+    port = lockstep_sim.port
+    out = umi_cli("sim", "step", "10", "--connect", f"tcp/127.0.0.1:{port}", "--robot", "lock")
+    assert out.returncode == 0, out.stderr
+    assert "step" in out.stdout
+    out = umi_cli("sim", "push", "--vx", "0.3", "--connect", f"tcp/127.0.0.1:{port}", "--robot", "lock")
+    assert out.returncode == 0 and "push applied" in out.stdout, out.stderr
+    out = umi_cli("sim", "friction", "99", "--connect", f"tcp/127.0.0.1:{port}", "--robot", "lock")
+    assert out.returncode != 0 and "outside" in out.stderr
+
+
+def test_sim_check_json_has_the_keys_of_the_issue():
+    from helpers import umi_cli
+
+    out = umi_cli("sim", "check", "--json", "--backend", "mujoco", "--seconds", "2", timeout_s=120)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])["mujoco"]
+    for key in ("total_mass_kg", "n_joints", "stand_height_drift_m", "non_foot_contacts"):
+        assert key in r
+    assert r["n_joints"] == 18 and r["non_foot_contacts"] == []
