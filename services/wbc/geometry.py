@@ -1,0 +1,70 @@
+"""Batched rigid-body maths in torch (quaternions w, x, y, z as MuJoCo; 4x4 homogeneous transforms)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
+    w, x, y, z = q.unbind(-1)
+    return torch.stack((
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ), dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack((
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ), dim=-1)
+
+
+def quat_from_yaw(yaw_rad: torch.Tensor) -> torch.Tensor:
+    half = 0.5 * yaw_rad
+    zero = torch.zeros_like(half)
+    return torch.stack((torch.cos(half), zero, zero, torch.sin(half)), dim=-1)
+
+
+def quat_from_euler_xyz(roll: torch.Tensor, pitch: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    cr, sr = torch.cos(roll / 2), torch.sin(roll / 2)
+    cp, sp = torch.cos(pitch / 2), torch.sin(pitch / 2)
+    cy, sy = torch.cos(yaw / 2), torch.sin(yaw / 2)
+    return torch.stack((
+        cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+    ), dim=-1)
+
+
+def rotation_angle(rot_a: torch.Tensor, rot_b: torch.Tensor) -> torch.Tensor:
+    """Angle (rad) of the rotation between two rotation matrices."""
+    trace = (rot_a.transpose(-1, -2) @ rot_b).diagonal(dim1=-2, dim2=-1).sum(-1)
+    return torch.acos(torch.clamp((trace - 1) * 0.5, -1.0, 1.0))
+
+
+def se3(rot: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    out = torch.zeros(*pos.shape[:-1], 4, 4, dtype=pos.dtype, device=pos.device)
+    out[..., :3, :3] = rot
+    out[..., :3, 3] = pos
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def slerp(q0: torch.Tensor, q1: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Spherical interpolation of unit quaternions; u in [0, 1] broadcast over the last axis."""
+    dot = (q0 * q1).sum(-1, keepdim=True)
+    q1 = torch.where(dot < 0, -q1, q1)
+    dot = dot.abs().clamp(max=1.0)
+    theta = torch.acos(dot)
+    sin_theta = torch.sin(theta)
+    u = u.unsqueeze(-1)
+    small = sin_theta < 1e-6
+    w0 = torch.where(small, 1 - u, torch.sin((1 - u) * theta) / torch.where(small, 1.0, sin_theta))
+    w1 = torch.where(small, u, torch.sin(u * theta) / torch.where(small, 1.0, sin_theta))
+    q = w0 * q0 + w1 * q1
+    return q / q.norm(dim=-1, keepdim=True)

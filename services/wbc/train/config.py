@@ -1,0 +1,130 @@
+"""Training configuration: the tables of facts/wbc-training.md as data, made by functions (a fresh copy per run).
+
+Reward terms are (name -> weight, function, params), reviewable line by line against the paper's table; the
+functions live in terms.py. ``variant`` selects one of the paper's ablations (Table 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from umi_wbc.obs import PAPER_TARGET_TIMES_S
+
+Variant = Literal["ours", "no_preview", "body_frame", "random_traj", "deepwbc"]
+
+
+@dataclass
+class RewardTerm:
+    weight: float
+    params: dict = field(default_factory=dict)
+
+
+def reward_table() -> dict[str, RewardTerm]:
+    """facts/wbc-training.md "Rewards"; every term is multiplied by the policy dt, the total clipped at >= 0."""
+    return {
+        "pose_reaching": RewardTerm(4.0),  # paper eq.: exp(-(e_pos / s_pos + e_orn / s_orn)), sigmas by curriculum
+        "joint_limit": RewardTerm(-10.0, {"soft_ratio": 0.9}),  # linear beyond 90 % of the range
+        "joint_acc": RewardTerm(-2.5e-7),  # sum acc^2
+        "joint_torque": RewardTerm(-1e-4),  # sum tau^2
+        "root_height": RewardTerm(-1.0, {"target_m": 0.35}),  # paper -1 (code -0.5); (z - 0.35)^2
+        "collision": RewardTerm(-1.0, {"threshold_n": 0.1}),  # non-foot links in contact
+        "action_rate": RewardTerm(-0.01),  # paper -0.01 (code -0.05)
+        "body_ee_alignment": RewardTerm(-1.0, {"joints": ("joint1", "joint5")}),  # arm yaw joints^2
+        "even_mass": RewardTerm(-1.0),  # std of normalised foot forces ^2 (100 if no foot down)
+        "feet_under_hips": RewardTerm(-1.0, {"scale_m": 0.5}),  # per leg 1 - exp(-d_xy / 0.5)
+        "orientation": RewardTerm(-1.0),  # code only: sum projected gravity xy ^2
+    }
+
+
+@dataclass
+class Curriculum:
+    """Sigma curriculum on an EMA of the tracking errors, stepped at resets (facts)."""
+
+    pos_sigmas_m: tuple[float, ...] = (2.0, 1.0, 0.5, 0.1, 0.05, 0.01, 0.005)
+    pos_thresholds_m: tuple[float, ...] = (100.0, 1.0, 0.8, 0.5, 0.4, 0.2, 0.1)
+    orn_sigmas_rad: tuple[float, ...] = (8.0, 4.0, 2.0, 1.0, 0.5)
+    orn_thresholds_rad: tuple[float, ...] = (100.0, 1.0, 0.8, 0.6, 0.2)
+    ema_rate: float = 0.01
+
+
+@dataclass
+class Randomisation:
+    """facts/wbc-training.md "Domain randomisation and perturbations"; `enabled=False` for evaluation of nominal."""
+
+    enabled: bool = True
+    friction_range: tuple[float, float] = (0.1, 8.0)
+    added_mass_kg: float = 0.25
+    com_offset_m: float = 0.1
+    mass_bodies: tuple[str, ...] = ("base", "link1", "link3", "link5", "link6")
+    kp_ratio: tuple[float, float] = (0.5, 1.5)
+    kd_ratio: tuple[float, float] = (0.5, 1.5)
+    joint_damping: tuple[float, float] = (0.01, 0.5)
+    joint_friction: tuple[float, float] = (0.0, 0.05)
+    push_every_s: float = 5.0
+    push_linear_mps: float = 1.0
+    push_angular_radps: float = 1.0
+    transport_every_s: float = 4.0  # the code's 4 s (the paper says 20 s)
+    transport_pos_std_m: tuple[float, float, float] = (0.1, 0.1, 0.01)
+    transport_euler_std_rad: tuple[float, float, float] = (0.01, 0.01, 0.5)
+    init_xy_m: float = 0.1
+    init_yaw_rad: float = 0.05
+    init_joint_range_frac: float = 0.05
+
+
+@dataclass
+class EnvConfig:
+    num_envs: int = 4096
+    decimation: int = 4  # physics dt 5 ms x 4 = 50 Hz policy
+    episode_s: float = 7.0  # training (evaluation: 17 s)
+    control_latency_s: float = 0.020
+    pose_latency_s: float = 0.010
+    target_times_s: tuple[float, ...] = PAPER_TARGET_TIMES_S
+    target_frame: Literal["task", "body"] = "task"
+    base_start_m: tuple[float, float, float] = (-0.5, 0.0, 0.3)  # from the trajectory origin (facts)
+    termination_force_n: float = 1.0
+    rewards: dict[str, RewardTerm] = field(default_factory=reward_table)
+    curriculum: Curriculum = field(default_factory=Curriculum)
+    randomisation: Randomisation = field(default_factory=Randomisation)
+    seed: int = 0
+
+
+def env_config(variant: Variant = "ours", **overrides) -> EnvConfig:
+    """The config of one of the paper's variants (Table 1)."""
+    cfg = EnvConfig(**overrides)
+    if variant in ("no_preview", "deepwbc"):
+        cfg.target_times_s = (0.0,)
+    if variant in ("body_frame", "deepwbc"):
+        cfg.target_frame = "body"
+    return cfg
+
+
+def ppo_config(num_steps_per_env: int = 24, max_iterations: int = 1500, fast: bool = True) -> dict:
+    """rsl-rl-lib 5.5.1 OnPolicyRunner config. fast=True: mjlab/legged_gym's 5 epochs x 4 minibatches and
+    512-256-128 MLPs; fast=False: the official 32 epochs and 128-64-32 (facts)."""
+    hidden = [512, 256, 128] if fast else [128, 64, 32]
+    return {
+        "num_steps_per_env": num_steps_per_env,
+        "max_iterations": max_iterations,
+        "save_interval": 50,
+        "obs_groups": {"actor": ["actor"], "critic": ["critic"]},
+        "multi_gpu": None,
+        "algorithm": {
+            "class_name": "PPO",
+            "num_learning_epochs": 5 if fast else 32,
+            "num_mini_batches": 4,
+            "learning_rate": 1e-3,
+            "schedule": "adaptive",
+            "desired_kl": 0.01,
+            "gamma": 0.99,
+            "lam": 0.95,
+            "entropy_coef": 0.01,
+            "clip_param": 0.2,
+            "max_grad_norm": 1.0,
+            "value_loss_coef": 1.0,
+            "use_clipped_value_loss": True,
+        },
+        "actor": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu",
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0}},
+        "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu"},
+    }
