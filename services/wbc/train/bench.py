@@ -1,0 +1,77 @@
+"""Environment throughput against bare physics at the same world count, side by side in one run.
+
+bare: the simulator's MuJoCo Warp backend stepping (PD kernel + physics); env: WbcEnv.step with random actions
+(physics substeps, observations with noise, rewards, terminations, resets, perturbations). Physics steps per second
+of both, and their ratio (the issue's target: env >= 50 % of bare).
+
+    python -m umi_wbc.train.bench --envs 4096 --device cuda:0
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from umi_sim.backend import make_backend
+from umi_sim.model import RobotModel
+from umi_wbc.train.config import env_config
+from umi_wbc.train.env import TrajectoryBank, WbcEnv
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def line_trajectories(device: str, count: int = 8, seconds: float = 10.0) -> TrajectoryBank:
+    """A few slow sweeps in front of the robot: enough to exercise target lookup in a throughput measurement."""
+    n = round(seconds / 0.005)
+    t = torch.arange(n, device=device) * 0.005
+    k = torch.arange(count, device=device).unsqueeze(-1)
+    x, y, z = 0.1 * torch.sin(t + k), 0.1 * torch.cos(0.5 * t + k), 0.45 + 0.05 * torch.sin(t + 0 * k)
+    pos = torch.stack((x, y, z), dim=-1)
+    quat = torch.tensor([0.5, -0.5, 0.5, -0.5], device=device).expand(count, n, 4).contiguous()
+    return TrajectoryBank(pos, quat, torch.full((count,), n, device=device), 0.005)
+
+
+def run(envs: int, device: str, seconds: float = 5.0) -> dict[str, float]:
+    sim = make_backend("warp", RobotModel(), n_robots=envs, device=device)
+    decimation = 4
+    sim.step(2 * decimation)
+    sim.host_arrays()
+    n_steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        sim.step(decimation * 10)
+        n_steps += decimation * 10
+    sim.host_arrays()
+    bare = envs * n_steps / (time.perf_counter() - t0)
+    del sim
+
+    env = WbcEnv(env_config(num_envs=envs), line_trajectories(device), device=device)
+    gen = torch.Generator(device=device).manual_seed(0)
+    for _ in range(3):  # warm-up: kernels, the CUDA graph
+        env.step(torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5)
+    _sync(device)
+    n_policy, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        env.step(torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5)
+        n_policy += 1
+    _sync(device)
+    wall = time.perf_counter() - t0
+    env_physics = envs * n_policy * decimation / wall
+    return {"envs": envs, "device": device, "bare_physics_steps_per_s": bare,
+            "env_physics_steps_per_s": env_physics, "env_policy_steps_per_s": envs * n_policy / wall,
+            "env_over_bare": env_physics / bare}
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(prog="python -m umi_wbc.train.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", type=int, default=4096)
+    parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--seconds", type=float, default=5.0)
+    args = parser.parse_args()
+    print(json.dumps(run(args.envs, args.device, args.seconds)))
