@@ -53,18 +53,3 @@ def se3(rot: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
     out[..., :3, 3] = pos
     out[..., 3, 3] = 1.0
     return out
-
-
-def slerp(q0: torch.Tensor, q1: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """Spherical interpolation of unit quaternions; u in [0, 1] broadcast over the last axis."""
-    dot = (q0 * q1).sum(-1, keepdim=True)
-    q1 = torch.where(dot < 0, -q1, q1)
-    dot = dot.abs().clamp(max=1.0)
-    theta = torch.acos(dot)
-    sin_theta = torch.sin(theta)
-    u = u.unsqueeze(-1)
-    small = sin_theta < 1e-6
-    w0 = torch.where(small, 1 - u, torch.sin((1 - u) * theta) / torch.where(small, 1.0, sin_theta))
-    w1 = torch.where(small, u, torch.sin(u * theta) / torch.where(small, 1.0, sin_theta))
-    q = w0 * q0 + w1 * q1
-    return q / q.norm(dim=-1, keepdim=True)

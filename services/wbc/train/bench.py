@@ -15,8 +15,9 @@ import torch
 
 from umi_sim.backend import make_backend
 from umi_sim.model import RobotModel
+from umi_traj.packed import PackedTrajectories
 from umi_wbc.train.config import env_config
-from umi_wbc.train.env import TrajectoryBank, WbcEnv
+from umi_wbc.train.env import WbcEnv
 
 
 def _sync(device: str) -> None:
@@ -24,7 +25,7 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def line_trajectories(device: str, count: int = 8, seconds: float = 10.0) -> TrajectoryBank:
+def line_trajectories(device: str, count: int = 8, seconds: float = 10.0) -> PackedTrajectories:
     """A few slow sweeps in front of the robot: enough to exercise target lookup in a throughput measurement."""
     n = round(seconds / 0.005)
     t = torch.arange(n, device=device) * 0.005
@@ -32,7 +33,9 @@ def line_trajectories(device: str, count: int = 8, seconds: float = 10.0) -> Tra
     x, y, z = 0.1 * torch.sin(t + k), 0.1 * torch.cos(0.5 * t + k), 0.45 + 0.05 * torch.sin(t + 0 * k)
     pos = torch.stack((x, y, z), dim=-1)
     quat = torch.tensor([0.5, -0.5, 0.5, -0.5], device=device).expand(count, n, 4).contiguous()
-    return TrajectoryBank(pos, quat, torch.full((count,), n, device=device), 0.005)
+    lengths = torch.full((count,), n, device=device)
+    return PackedTrajectories(pos, quat, torch.full((count, n), 0.05, device=device), lengths,
+                              (lengths - 1).float() * 0.005, 200.0)
 
 
 def run(envs: int, device: str, seconds: float = 5.0) -> dict[str, float]:

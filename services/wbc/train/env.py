@@ -24,7 +24,8 @@ from tensordict import TensorDict
 from umi_robots import RobotSpec, load_spec
 from umi_sim.backend_warp import _pd_kernel  # the one PD law of the Warp side (tau clipped)
 from umi_sim.model import RobotModel
-from umi_wbc.geometry import quat_from_euler_xyz, quat_from_yaw, quat_to_mat, rotation_angle, se3, slerp
+from umi_traj.packed import PackedTrajectories
+from umi_wbc.geometry import quat_from_euler_xyz, quat_from_yaw, quat_to_mat, rotation_angle, se3
 from umi_wbc.obs import ObsLayout, build_actor_obs, invert_se3, projected_gravity
 from umi_wbc.train import terms
 from umi_wbc.train.config import EnvConfig
@@ -50,32 +51,8 @@ def _record_tcp_kernel(
             rot_hist[slot, world, i, k] = r[i, k]
 
 
-class TrajectoryBank:
-    """Trajectories packed as padded tensors for lookup by (env, time): pos (K, T, 3), quat (K, T, 4), lengths."""
-
-    def __init__(self, pos_m: torch.Tensor, quat_wxyz: torch.Tensor, lengths: torch.Tensor, dt_s: float):
-        self.pos_m, self.quat_wxyz, self.lengths, self.dt_s = pos_m, quat_wxyz, lengths, dt_s
-        self.count = pos_m.shape[0]
-
-    def sample(self, traj: torch.Tensor, t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """traj (N,), t_s (N, M) -> pos (N, M, 3), quat (N, M, 4); held at the ends."""
-        last = (self.lengths[traj] - 1).unsqueeze(-1).float()
-        x = torch.clamp(t_s / self.dt_s, min=0.0)
-        x = torch.minimum(x, last)
-        i0 = x.floor().long()
-        i1 = torch.minimum(i0 + 1, last.long())
-        u = x - i0.float()
-        k = traj.unsqueeze(-1).expand_as(i0)
-        p0, p1 = self.pos_m[k, i0], self.pos_m[k, i1]
-        q0, q1 = self.quat_wxyz[k, i0], self.quat_wxyz[k, i1]
-        return p0 + (p1 - p0) * u.unsqueeze(-1), slerp(q0, q1, u)
-
-    def duration_s(self, traj: torch.Tensor) -> torch.Tensor:
-        return (self.lengths[traj] - 1).float() * self.dt_s
-
-
 class WbcEnv(VecEnv):
-    def __init__(self, cfg: EnvConfig, trajectories: TrajectoryBank, device: str = "cpu",
+    def __init__(self, cfg: EnvConfig, trajectories: PackedTrajectories, device: str = "cpu",
                  spec: RobotSpec | None = None):
         self.cfg = cfg
         self.device = torch.device(device)
@@ -217,7 +194,7 @@ class WbcEnv(VecEnv):
     # --- targets ---------------------------------------------------------------------------------------------
     def _targets_in_task(self, times_s: torch.Tensor) -> torch.Tensor:
         """(N, M) absolute episode times -> (N, M, 4, 4) TCP targets in the task (world) frame."""
-        pos, quat = self.traj.sample(self.traj_id, times_s)
+        pos, quat, _ = self.traj.lookup(self.traj_id, times_s)
         return self.task_offset.unsqueeze(1) @ se3(quat_to_mat(quat), pos)
 
     def _episode_time_s(self) -> torch.Tensor:
@@ -358,7 +335,7 @@ class WbcEnv(VecEnv):
         self.last_action[ids] = 0.0
         self.action_hist[:, ids] = 0.0
         self.task_offset[ids] = torch.eye(4, device=self.device)
-        self.traj_id[ids] = torch.randint(0, self.traj.count, (k,), generator=self._gen, device=self.device)
+        self.traj_id[ids] = torch.randint(0, len(self.traj), (k,), generator=self._gen, device=self.device)
         for name in self._nominal:
             getattr(self, name)[ids] = self._nominal[name][ids]
         self.kp_ratio[ids] = 1.0
@@ -419,4 +396,4 @@ class WbcEnv(VecEnv):
                 self.sigma_level[axis] = level + 1
 
 
-__all__ = ["TrajectoryBank", "WbcEnv"]
+__all__ = ["WbcEnv"]

@@ -25,6 +25,7 @@ def main() -> None:
         record_cmd,  # noqa: F401
         sim_cmd,  # noqa: F401
         topic,
+        traj_cmd,  # noqa: F401
     )
 
     app()
