@@ -4,8 +4,9 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# Extras the tests need: the simulator (MuJoCo, MuJoCo Warp on the CPU) and the robot side (odometry's Socket.IO).
-TEST_EXTRAS ?= dev,sim,robot
+# Extras the tests need: the simulator (MuJoCo, MuJoCo Warp on the CPU), the robot side (odometry's Socket.IO) and
+# WBC training (rsl-rl, trajectory importers).
+TEST_EXTRAS ?= dev,sim,robot,train
 # Debian packages for headless rendering of the wrist camera (EGL with Mesa's software rasteriser).
 APT_PACKAGES ?= libegl1 libegl-mesa0 libgl1-mesa-dri
 

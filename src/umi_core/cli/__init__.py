@@ -26,6 +26,7 @@ def main() -> None:
         sim_cmd,  # noqa: F401
         topic,
         traj_cmd,  # noqa: F401
+        wbc_cmd,  # noqa: F401
     )
 
     app()

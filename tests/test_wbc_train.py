@@ -1,0 +1,78 @@
+"""WBC training on the CPU: the environment's timing, a 2-iteration PPO smoke run, export and reload."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from umi_robots import load_spec
+from umi_traj.generators import generate
+from umi_wbc.controller import load_controller
+from umi_wbc.obs import LayoutMismatch
+from umi_wbc.train.config import env_config
+from umi_wbc.train.env import WbcEnv
+
+SPEC = load_spec()
+
+
+@pytest.fixture(scope="module")
+def toss_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("traj") / "toss.npz"
+    generate("toss", count=3, seed=0).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def env(toss_file):
+    from umi_traj.trajset import TrajectorySet
+
+    cfg = env_config(num_envs=2, seed=0)
+    return WbcEnv(cfg, TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+
+
+def test_env_observations_and_timing(env):
+    obs = env.get_observations()
+    assert obs["actor"].shape == (2, 132) and torch.isfinite(obs["critic"]).all()
+    # 20 ms control latency at 5 ms physics and 4 substeps: every substep applies the previous policy action.
+    assert env._lags == [1, 1, 1, 1]
+    # Preview targets land at their times: the env's lookup equals the trajectory's at t + each preview time.
+    t = env._episode_time_s().unsqueeze(-1) + env.target_times
+    targets = env._targets_in_task(t)
+    pos, _, _ = env.traj.lookup(env.traj_id, t)
+    assert targets[..., :3, 3] == pytest.approx(pos, abs=1e-6)  # no transport yet: task frame = trajectory frame
+    for _ in range(3):
+        obs, reward, dones, extras = env.step(torch.zeros(2, 18))
+    assert torch.isfinite(obs["actor"]).all() and (reward >= 0).all()
+    assert "time_outs" in extras and {"/reward/pose_reaching", "/track/pos_err_m"} <= set(extras["log"])
+
+
+def test_control_latency_lags_follow_the_configuration():
+    cfg = env_config(num_envs=1, control_latency_s=0.010)
+    lags = [-((s - round(cfg.control_latency_s / 0.005)) // cfg.decimation) for s in range(cfg.decimation)]
+    assert lags == [1, 1, 0, 0]  # 10 ms: the new action acts from the third substep on
+
+
+def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
+    from umi_wbc.train.train import train
+
+    result = train(toss_file, tmp_path / "run", iterations=2, num_envs=2, device="cpu", num_steps_per_env=4)
+    assert result["iterations"] == 2
+    out = tmp_path / "run"
+    controller = load_controller(out, SPEC)
+    assert controller.layout.dim == 132
+    action = controller.act(torch.zeros(1, 132))
+    assert action.shape == (1, 18) and torch.isfinite(action).all()
+    meta = json.loads((out / "controller.json").read_text())
+    assert meta["joint_names"] == list(SPEC.joint_names) and meta["action_scale"] == 0.25
+    assert np.isclose(meta["policy_dt_s"], 0.02)
+    # A controller trained for other preview times is refused with the difference named.
+    meta["observation"]["target_times_s"] = [0.02, 0.04, 0.06, 1.0]
+    meta["observation"]["terms"] = None
+    (out / "controller.json").write_text(json.dumps(meta))
+    from umi_wbc.obs import ObsLayout
+
+    with pytest.raises(LayoutMismatch, match="target_times_s"):
+        load_controller(out, SPEC, expected=ObsLayout(SPEC.joint_names, SPEC.default_joint_pos_rad))
