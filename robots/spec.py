@@ -47,12 +47,15 @@ class RobotSpec:
     termination_bodies: tuple[str, ...]
     gripper_width_range_m: tuple[float, float]
     payload_body: str  # massless body at the TCP; the simulator gives it a mass to model a held payload
+    power_kt: tuple[float, ...]  # per joint, for the paper's power figure (umi wbc eval)
+    power_voltage_v: float
     home_keyframe: str
     _arrays: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
-        for name in ("default_joint_pos_rad", "kp", "kd", "damping_kd", "torque_limit_nm", "joint_range_rad"):
+        for name in ("default_joint_pos_rad", "kp", "kd", "damping_kd", "torque_limit_nm", "joint_range_rad",
+                     "power_kt"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"robot spec {self.name}: {name} has {len(getattr(self, name))} entries, not {n}")
         if sorted(self.unitree_sdk_motor_index) != list(range(len(self.unitree_sdk_motor_index))):

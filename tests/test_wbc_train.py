@@ -76,3 +76,19 @@ def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
 
     with pytest.raises(LayoutMismatch, match="target_times_s"):
         load_controller(out, SPEC, expected=ObsLayout(SPEC.joint_names, SPEC.default_joint_pos_rad))
+
+
+def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_path):
+    from helpers import umi_cli
+
+    from umi_wbc.train.train import train
+
+    train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4)
+    out = umi_cli("wbc", "eval", "-c", str(tmp_path / "run"), "-t", str(toss_file), "--episodes", "2",
+                  "--seconds", "0.3", "--json", timeout_s=300)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert {"pos_err_cm", "orn_err_deg", "survival_pct", "power_w", "episodes"} <= set(r)
+    assert r["episodes"] == 2 and 0 <= r["survival_pct"] <= 100 and r["power_w"] > 0
+    bad = umi_cli("wbc", "eval", "-c", str(tmp_path / "nothing"), "-t", str(toss_file), "--json")
+    assert bad.returncode != 0 and "controller.json" in bad.stderr

@@ -61,6 +61,8 @@ class Randomisation:
     kd_ratio: tuple[float, float] = (0.5, 1.5)
     joint_damping: tuple[float, float] = (0.01, 0.5)
     joint_friction: tuple[float, float] = (0.0, 0.05)
+    pushes: bool = True
+    transports: bool = True
     push_every_s: float = 5.0
     push_linear_mps: float = 1.0
     push_angular_radps: float = 1.0
@@ -96,6 +98,18 @@ def env_config(variant: Variant = "ours", **overrides) -> EnvConfig:
         cfg.target_times_s = (0.0,)
     if variant in ("body_frame", "deepwbc"):
         cfg.target_frame = "body"
+    return cfg
+
+
+def eval_config(num_envs: int, target_times_s: tuple[float, ...], target_frame: Literal["task", "body"],
+                episode_s: float = 17.0, seed: int = 1) -> EnvConfig:
+    """The paper's evaluation protocol: 17 s, full randomisation but no pushes or transports, init noise +-5 cm
+    xy, +-0.1 rad yaw, joints within 5 % of their range, 10 ms pose latency."""
+    cfg = EnvConfig(num_envs=num_envs, episode_s=episode_s, target_times_s=tuple(target_times_s),
+                    target_frame=target_frame, seed=seed)
+    r = cfg.randomisation
+    r.pushes, r.transports = False, False
+    r.init_xy_m, r.init_yaw_rad, r.init_joint_range_frac = 0.05, 0.1, 0.05
     return cfg
 
 

@@ -281,6 +281,8 @@ class WbcEnv(VecEnv):
 
         # --- terminations ----------------------------------------------------------------------------------
         terminal = (contact_force[:, self.termination_mask] > cfg.termination_force_n).any(-1)
+        # Per-env results of this step, for evaluation (umi wbc eval).
+        self.step_pos_err_m, self.step_orn_err_rad, self.step_contact_force_n = pos_err, orn_err, contact_force
         finite = torch.isfinite(self.qpos).all(-1) & torch.isfinite(self.qvel).all(-1)
         self.nan_resets += int((~finite).sum())
         reward = torch.where(finite, reward, torch.zeros_like(reward))
@@ -363,7 +365,7 @@ class WbcEnv(VecEnv):
         changed = False
         push_every = max(1, round(dr.push_every_s / self.dt))
         push = (steps % push_every == 0) & (steps > 0)
-        if push.any():
+        if dr.pushes and push.any():
             ids = push.nonzero(as_tuple=False).squeeze(-1)
             k = ids.numel()
             self.qvel[ids, 0:2] += self._uniform((k, 2), -dr.push_linear_mps, dr.push_linear_mps)
@@ -374,7 +376,7 @@ class WbcEnv(VecEnv):
             changed = True
         transport_every = max(1, round(dr.transport_every_s / self.dt))
         transport = (steps % transport_every == 0) & (steps > 0)
-        if transport.any():
+        if dr.transports and transport.any():
             ids = transport.nonzero(as_tuple=False).squeeze(-1)
             k = ids.numel()
             # The robot appears moved by a random rigid motion about its base (an odometry jump): the targets

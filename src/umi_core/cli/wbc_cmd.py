@@ -49,3 +49,37 @@ def train(
     else:
         console.print(f"trained {result['iterations']} iterations in {result['wall_s']:.0f} s "
                       f"({result['env_steps_per_s']:.0f} env steps/s); controller in {result['out_dir']}")
+
+
+@wbc_app.command("eval")
+def evaluate(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", "-c", help="exported controller directory")],
+    trajectories: Annotated[Path, typer.Option("--trajectories", "-t", help="trajectory set (.npz)")],
+    episodes: Annotated[int, typer.Option(help="episodes, run in parallel")] = 500,
+    device: Annotated[str, typer.Option(help="cpu or cuda:0")] = "cpu",
+    seconds: Annotated[float, typer.Option(help="episode length (paper: 17 s)")] = 17.0,
+    seed: int = 1,
+    as_json: JsonOpt = False,
+) -> None:
+    """Paper protocol: pos err (cm), orn err (deg), survival (%), power (W)."""
+    try:
+        from umi_wbc.train.eval import evaluate as run_eval
+    except ImportError as exc:
+        fail(f"evaluation needs the sim and train extras ({exc}): pip install -e '.[sim,train]'")
+    from umi_traj.trajset import TrajectoryFormatError
+    from umi_wbc.obs import LayoutMismatch
+
+    try:
+        from rich.progress import Progress
+
+        with Progress(console=console, transient=True, disable=as_json) as bar:
+            task = bar.add_task(f"{episodes} episodes", total=None)
+            result = run_eval(checkpoint, trajectories, episodes=episodes, device=device, seed=seed,
+                              episode_s=seconds, progress=lambda k, n: bar.update(task, completed=k, total=n))
+    except (TrajectoryFormatError, LayoutMismatch, FileNotFoundError) as exc:
+        fail(str(exc))
+    if as_json:
+        print(json.dumps(result))
+        return
+    console.print(f"pos err {result['pos_err_cm']:.2f} cm, orn err {result['orn_err_deg']:.2f} deg, survival "
+                  f"{result['survival_pct']:.1f} %, power {result['power_w']:.0f} W over {episodes} episodes")

@@ -1,0 +1,67 @@
+"""`umi wbc eval`: an exported controller under the paper's evaluation protocol (Table 1).
+
+Each of N episodes runs in its own environment for 17 s (config.eval_config): full domain randomisation, no
+pushes or transports, init noise +-5 cm / +-0.1 rad yaw / joints within 5 %, 10 ms pose latency. Errors are
+averaged over every step of every episode while it lasts; an episode survives when it reaches 17 s with no
+terminal contact (any contact other than the feet or the gripper, > 1 N). Power: sum |tau| * Kt * V with the
+official constants (robot spec), averaged over the steps.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+
+from umi_robots import load_spec
+from umi_traj.trajset import TrajectorySet
+from umi_wbc.controller import load_controller
+from umi_wbc.train.config import eval_config
+from umi_wbc.train.env import WbcEnv
+
+GRIPPER_BODY = "link6"  # the gripper's fingers are geoms of link6: its contacts are allowed
+
+
+def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
+             seed: int = 1, episode_s: float = 17.0, progress=None) -> dict:
+    spec = load_spec()
+    ctrl = load_controller(controller_dir, spec)
+    policy = ctrl.policy.to(device)
+    cfg = eval_config(episodes, ctrl.layout.target_times_s, ctrl.layout.target_frame, episode_s=episode_s, seed=seed)
+    env = WbcEnv(cfg, TrajectorySet.load(trajectories).pack_torch(device), device=device)
+    allowed = torch.tensor([b == GRIPPER_BODY for b in env.model.contact_bodies], device=env.device)
+    kt = torch.tensor(spec.power_kt, device=env.device)
+    alive = torch.ones(episodes, dtype=torch.bool, device=env.device)
+    pos_sum = torch.zeros(episodes, device=env.device)
+    orn_sum = torch.zeros(episodes, device=env.device)
+    power_sum = torch.zeros(episodes, device=env.device)
+    steps = torch.zeros(episodes, device=env.device)
+    obs = env.get_observations()
+    for k in range(env.max_episode_length):
+        with torch.inference_mode():
+            action = policy(obs["actor"])
+        obs, _, dones, _ = env.step(action.clone())
+        pos_sum += torch.where(alive, env.step_pos_err_m, 0.0)
+        orn_sum += torch.where(alive, env.step_orn_err_rad, 0.0)
+        power_sum += torch.where(alive, (env.ctrl.abs() * kt).sum(-1) * spec.power_voltage_v, 0.0)
+        steps += alive.float()
+        terminal = (env.step_contact_force_n[:, ~allowed] > cfg.termination_force_n).any(-1)
+        last = k == env.max_episode_length - 1
+        # An env that is done before the last step (terminal contact, or a NaN reset) did not survive.
+        alive &= ~terminal & ~(dones & torch.tensor(not last, device=env.device))
+        if progress is not None:
+            progress(k + 1, env.max_episode_length)
+    n = steps.sum().clamp(min=1)
+    return {
+        "pos_err_cm": float(pos_sum.sum() / n * 100.0),
+        "orn_err_deg": float(orn_sum.sum() / n * 180.0 / math.pi),
+        "survival_pct": float(alive.float().mean() * 100.0),
+        "power_w": float(power_sum.sum() / n),
+        "episodes": episodes,
+        "episode_s": episode_s,
+        "device": device,
+        "controller": str(controller_dir),
+        "trajectories": str(trajectories),
+        "nan_resets": env.nan_resets,
+    }
