@@ -3,65 +3,19 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
 
 import cv2
 import numpy as np
 import pytest
-from helpers import REPO_ROOT, child_env, free_port, terminate, wait_for
+from helpers import wait_for
+from sim_helpers import Sim
 
 from umi_core import msgs
-from umi_core.bus import Bus, QueryError, zenoh_config
+from umi_core.bus import QueryError
 from umi_robots import load_spec
 
 SPEC = load_spec()
-
-COMPOSE = """
-name: simtest
-robot: {robot}
-network:
-  hosts:
-    local: {{mode: peer, listen: ["tcp/127.0.0.1:{port}"]}}
-services:
-  sim:
-    host: local
-    run: umi_sim.service:SimService
-    params: {params}
-"""
-
-
-class Sim:
-    """A simulator process and a bus to reach it."""
-
-    def __init__(self, tmp_path, params: str, robot: str = "lock"):
-        self.port = port = free_port()
-        path = tmp_path / f"sim-{port}.yaml"
-        path.write_text(COMPOSE.format(robot=robot, port=port, params=params))
-        self.proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "sim"], cwd=REPO_ROOT,
-                                     env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.bus = Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot=robot, source="test")
-
-    def step(self, n: int, robot: str | None = None) -> msgs.SimClock:
-        return self.bus.call("sim/step", msgs.SimStepRequest(steps=n), timeout_s=60.0,
-                             **({"robot": robot} if robot else {}))
-
-    def perturb(self, p: msgs.SimPerturbation, robot: str | None = None) -> msgs.SimPerturbationReply:
-        return self.bus.call("sim/perturb", p, timeout_s=10.0, **({"robot": robot} if robot else {}))
-
-    def wait_ready(self, robot: str | None = None) -> None:
-        def answered():
-            try:
-                return self.step(1, robot)
-            except QueryError:
-                return None
-        wait_for(answered, 120.0, interval_s=0.5, what="the simulator answering sim/step")
-
-    def close(self) -> str:
-        self.bus.close()
-        return terminate(self.proc)
-
 
 @pytest.fixture
 def lockstep_sim(tmp_path):
@@ -82,23 +36,26 @@ def _push(vx: float) -> msgs.SimPerturbation:
 def test_lockstep_publishes_on_simulated_time_and_is_deterministic(tmp_path, lockstep_sim):
     sim = lockstep_sim
     states, truths, images = [], [], []
-    sim.bus.subscriber("joints/state", callback=states.append)
+    state_sub = sim.bus.subscriber("joints/state", callback=states.append)
     sim.bus.subscriber("sim/truth", callback=truths.append)
-    sim.bus.subscriber("camera/wrist", callback=images.append)
+    image_sub = sim.bus.subscriber("camera/wrist", callback=images.append)
     time.sleep(0.3)
     start = sim.step(1)
     clock = sim.step(200)
     assert clock.lockstep and clock.step == start.step + 200
     assert clock.sim_time_s == pytest.approx(start.sim_time_s + 1.0)
-    wait_for(lambda: len(states) >= 200 and len(images) >= 10, 10.0, what="a simulated second of messages")
-    # Stamps are simulated time: multiples of the 5 ms physics step. (joints/state has the control QoS, newest
-    # wins: a burst of 200 messages in a fraction of a second may lose one, which its seq gap counts.)
-    steps = np.diff(np.array([m.header.stamp_ns for m in states[-200:]]))
-    assert (steps % 5_000_000 == 0).all() and np.mean(steps == 5_000_000) > 0.95
+    # joints/state and camera/wrist drop under congestion (newest wins): a burst of 200 messages in a fraction of a
+    # second may lose some, which the seq gaps count. Received + lost is what was published.
+    wait_for(lambda: state_sub.stats.received + state_sub.stats.lost >= 200
+             and image_sub.stats.received + image_sub.stats.lost >= 10, 10.0, what="a simulated second of messages")
+    assert len(states) >= 180 and len(images) >= 5
+    # Stamps are simulated time: multiples of the 5 ms physics step.
+    steps = np.diff(np.array([m.header.stamp_ns for m in states[-180:]]))
+    assert (steps % 5_000_000 == 0).all() and np.mean(steps == 5_000_000) > 0.9
     # Camera frames: JPEG of the configured size, stamped on simulated time at 10 Hz.
     img = cv2.imdecode(np.frombuffer(images[-1].data, np.uint8), cv2.IMREAD_COLOR)
     assert img.shape == (224, 224, 3) and images[-1].intrinsics.fx_px == pytest.approx(112.0)
-    assert (images[-1].header.stamp_ns - images[-2].header.stamp_ns) == 100_000_000
+    assert (images[-1].header.stamp_ns - images[-2].header.stamp_ns) % 100_000_000 == 0
 
     # Same perturbation at the same step in a second simulator: the same state, bit for bit.
     # (Steps so far: 1 in wait_ready, 1 + 200 here.)
