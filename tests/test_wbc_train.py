@@ -49,6 +49,15 @@ def test_env_observations_and_timing(env):
     assert "time_outs" in extras and {"/reward/pose_reaching", "/track/pos_err_m"} <= set(extras["log"])
 
 
+def test_pose_latency_reads_the_tcp_two_physics_steps_back(env):
+    env.step(torch.full((2, 18), 0.5))  # move, so that the TCP pose differs from substep to substep
+    now = env.site_xpos[:, env.tcp_site]
+    assert env.tcp_pos_hist[-1] == pytest.approx(now)  # the record's newest slot is the current pose
+    assert env._pose_lag == 2  # 10 ms at 5 ms physics
+    # What the observation uses: two physics steps older than now.
+    assert (env.tcp_pos_hist[-3] - now).norm(dim=-1).max() > 0
+
+
 def test_control_latency_lags_follow_the_configuration():
     cfg = env_config(num_envs=1, control_latency_s=0.010)
     lags = [-((s - round(cfg.control_latency_s / 0.005)) // cfg.decimation) for s in range(cfg.decimation)]

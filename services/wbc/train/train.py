@@ -44,9 +44,22 @@ def export_controller(runner, env: WbcEnv, out_dir: Path, **provenance) -> Path:
     return out_dir
 
 
+def _report_progress(runner, progress) -> None:
+    """Call progress(done, total, tracking errors) after every iteration, from rsl-rl's own per-iteration log."""
+    log = runner.logger.log
+
+    def log_and_report(*args, **kwargs):
+        log(*args, **kwargs)
+        env = runner.env
+        progress(kwargs["it"] + 1 - kwargs["start_it"], kwargs["total_it"] - kwargs["start_it"],
+                 float(env.err_ema[0]), float(env.err_ema[1]))
+
+    runner.logger.log = log_and_report
+
+
 def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "ours", iterations: int = 1500,
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
-          num_steps_per_env: int = 24, fast: bool = True) -> dict:
+          num_steps_per_env: int = 24, fast: bool = True, progress=None) -> dict:
     from rsl_rl.runners import OnPolicyRunner
 
     out_dir = Path(out_dir)
@@ -57,6 +70,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         "variant": variant, "trajectories": str(trajectories), "num_envs": num_envs, "seed": seed,
         "env": asdict(env.cfg), "ppo": train_cfg}, indent=1, default=str))
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(out_dir), device=device)
+    if progress is not None:
+        _report_progress(runner, progress)
     if resume is not None:
         runner.load(str(resume))
     t0 = time.perf_counter()

@@ -37,11 +37,24 @@ def train(
         from umi_wbc.train.train import train as run_train
     except ImportError as exc:
         fail(f"training needs the sim and train extras ({exc}): pip install -e '.[sim,train]'")
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
     from umi_traj.trajset import TrajectoryFormatError
 
+    columns = (TextColumn("[progress.description]{task.description}"), BarColumn(),
+               TextColumn("{task.completed}/{task.total} it"), TimeElapsedColumn(), TimeRemainingColumn(),
+               TextColumn("{task.fields[errors]}"))
     try:
-        result = run_train(trajectories, out, variant=variant, iterations=iterations, num_envs=envs, device=device,
-                           seed=seed, resume=resume, num_steps_per_env=steps_per_env)
+        with Progress(*columns, console=console, disable=as_json) as bar:
+            task = bar.add_task(f"training {variant}", total=iterations, errors="")
+
+            def progress(done: int, total: int, pos_err_m: float, orn_err_rad: float) -> None:
+                bar.update(task, completed=done, total=total,
+                           errors=f"pos err {pos_err_m * 100:.1f} cm, orn err {orn_err_rad:.2f} rad")
+
+            result = run_train(trajectories, out, variant=variant, iterations=iterations, num_envs=envs,
+                               device=device, seed=seed, resume=resume, num_steps_per_env=steps_per_env,
+                               progress=progress)
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if as_json:
