@@ -101,3 +101,27 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert r["episodes"] == 2 and 0 <= r["survival_pct"] <= 100 and r["power_w"] > 0
     bad = umi_cli("wbc", "eval", "-c", str(tmp_path / "nothing"), "-t", str(toss_file), "--json")
     assert bad.returncode != 0 and "controller.json" in bad.stderr
+
+
+def test_transport_moves_the_task_frame_about_the_base(toss_file):
+    from umi_traj.trajset import TrajectorySet
+
+    cfg = env_config(num_envs=4, seed=3)
+    r = cfg.randomisation
+    r.pushes = False
+    r.transport_every_s = 0.02  # every policy step
+    r.transport_pos_std_m = (0.0, 0.0, 0.0)
+    r.transport_euler_std_rad = (0.0, 0.0, 0.5)  # yaw only: a rotation about the base's vertical axis
+    env = WbcEnv(cfg, TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+    t = env._episode_time_s().unsqueeze(-1) + 0.5
+    before = env._targets_in_task(t)[:, 0, :3, 3]
+    env._perturb(t.squeeze(-1))  # what step() does after the physics; episode_length_buf is 0: nothing yet
+    assert env._targets_in_task(t)[:, 0, :3, 3] == pytest.approx(before)
+    env.episode_length_buf += 1
+    env._perturb(t.squeeze(-1))
+    after = env._targets_in_task(t)[:, 0, :3, 3]
+    base = env.qpos[:, 0:3]
+    # Horizontal distance and height relative to the base are kept; the bearing changes (the task frame turned).
+    assert (after - base)[:, :2].norm(dim=-1) == pytest.approx((before - base)[:, :2].norm(dim=-1), abs=1e-5)
+    assert after[:, 2] == pytest.approx(before[:, 2], abs=1e-5)
+    assert (after - before).norm(dim=-1).max() > 1e-3
