@@ -70,6 +70,11 @@ class WbcEnv(VecEnv):
                                 target_times_s=tuple(cfg.target_times_s), target_frame=cfg.target_frame)
         self._gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self._wp_device = wp.device_from_torch(self.device) if self.device.type == "cuda" else wp.get_device("cpu")
+        if self._wp_device.is_cuda:
+            # One CUDA stream for torch and Warp: the two share memory without copies, so their work must be
+            # ordered; and Warp's stream (unlike torch's legacy default stream) can be captured into a graph.
+            # This sets torch's current stream for the whole process, training included.
+            torch.cuda.set_stream(wp.stream_to_torch(self._wp_device.stream))
 
         # --- MuJoCo Warp model and data, with per-world copies of the randomised fields ---------------------
         with wp.ScopedDevice(self._wp_device):
