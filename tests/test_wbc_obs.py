@@ -95,3 +95,22 @@ def test_reward_terms_on_hand_made_states():
     assert terms.feet_under_hips(s, 0.5).item() == 0.0
     assert terms.collision(_state(contact_force_n=torch.tensor([[0.0] * 19 + [5.0]])), 0.1).item() == 1.0
     assert terms.orientation(s).item() == 0.0
+
+
+def test_remaining_terms_pinned():
+    n = SPEC.n_joints
+    one = torch.ones(1, n)
+    assert terms.joint_torque(_state(tau_nm=2 * one)).item() == pytest.approx(4.0 * n)
+    # (dq - dq_prev) / dt = 0.02 / 0.02 = 1 rad/s^2 on every joint.
+    assert terms.joint_acc(_state(dq_radps=0.02 * one)).item() == pytest.approx(1.0 * n)
+    assert terms.action_rate(_state(action=one, last_action=0.5 * one)).item() == pytest.approx(0.25 * n)
+    q = torch.tensor(SPEC.default_joint_pos_rad).unsqueeze(0).clone()
+    j1, j5 = SPEC.joint_names.index("joint1"), SPEC.joint_names.index("joint5")
+    q[0, j1], q[0, j5] = 0.5, -0.2
+    assert terms.body_ee_alignment(_state(q_rad=q), torch.tensor([j1, j5])).item() == pytest.approx(0.29)
+    assert terms.root_height(_state(base_pos_m=torch.tensor([[0, 0, 0.25]])), 0.35).item() == pytest.approx(0.01)
+    feet = torch.zeros(1, 4, 2)
+    feet[0, 0, 0] = 0.5  # one foot 0.5 m from under its hip
+    assert terms.feet_under_hips(_state(foot_xy_m=feet), 0.5).item() == pytest.approx(1 - math.exp(-1))
+    tilted = torch.tensor([[0.6, 0.0, -0.8]])
+    assert terms.orientation(_state(gravity_body=tilted)).item() == pytest.approx(0.36)
