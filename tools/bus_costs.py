@@ -13,7 +13,7 @@ import timeit
 
 import zenoh
 
-from umi_core.bench import _free_port, joint_state_sample
+from umi_core.bench import free_port, joint_state_sample
 from umi_core.bus import Bus, zenoh_config
 from umi_core.checks import after_header, finite_check, wire_finite_check
 
@@ -27,9 +27,9 @@ class _Sample:
 
 
 def main() -> None:
-    port = _free_port()
+    port = free_port()
     pub_bus = Bus(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), robot="costs", source="costs")
-    sub_bus = Bus(zenoh_config(listen=[f"tcp/127.0.0.1:{_free_port()}"]), robot="costs", source="costs")
+    sub_bus = Bus(zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"]), robot="costs", source="costs")
     try:
         pub = pub_bus.publisher("joints/state")
         raw = pub_bus.session.declare_publisher("umi/costs/raw")

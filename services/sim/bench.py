@@ -9,25 +9,19 @@
 
 from __future__ import annotations
 
-import socket
 import time
 
 from umi_sim.backend import make_backend
 from umi_sim.model import RobotModel
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def service_realtime_factor(sim_seconds: float, camera_rate_hz: float) -> dict[str, float]:
     # Imported here: the Warp measurement alone needs only the simulator stack (the GPU machine's bundle).
+    from umi_core.bench import free_port
     from umi_core.bus import Bus, zenoh_config
     from umi_sim.service import SimConfig, SimService
 
-    bus = Bus(zenoh_config(mode="peer", listen=[f"tcp/127.0.0.1:{_free_port()}"]), robot="bench", source="bench")
+    bus = Bus(zenoh_config(mode="peer", listen=[f"tcp/127.0.0.1:{free_port()}"]), robot="bench", source="bench")
     cfg = SimConfig(backend="mujoco", lockstep=True, camera_rate_hz=camera_rate_hz)
     svc = SimService("bench-sim", cfg, bus)
     try:

@@ -131,8 +131,6 @@ def build_actor_obs(
     targets_in_task: torch.Tensor,  # (B, N, 4, 4) TCP targets at layout.target_times_s from now
     last_action: torch.Tensor,  # (B, n)
     default_joint_pos_rad: torch.Tensor,  # (n,)
-    noise: torch.Generator | None = None,  # training: add the layout's noise with this generator
-    out: torch.Tensor | None = None,  # (B, dim), written in place when given
 ) -> torch.Tensor:
     b = joint_pos_rad.shape[0]
     reference = tcp_in_task if layout.target_frame == "task" else base_in_task
@@ -147,12 +145,18 @@ def build_actor_obs(
         "target_rot6d": rot6d(rel[..., :3, :3]).reshape(b, -1) * layout.target_rot_scale,
         "last_action": last_action,
     }
-    if noise is not None:
-        for name, amplitude in layout.noise.items():
-            p = parts[name]
-            parts[name] = p + (torch.rand(p.shape, generator=noise, device=p.device, dtype=p.dtype) * 2 - 1) * amplitude
-    result = torch.cat([parts[name] for name, _ in layout.terms()], dim=-1)
-    if out is not None:
-        out.copy_(result)
-        return out
-    return result
+    return torch.cat([parts[name] for name, _ in layout.terms()], dim=-1)
+
+
+def add_noise(layout: ObsLayout, obs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Training noise (uniform +-amplitude per term, after scaling) on a copy of a built observation."""
+    noisy = obs.clone()
+    start = 0
+    for name, size in layout.terms():
+        amplitude = layout.noise.get(name, 0.0)
+        if amplitude:
+            part = noisy[:, start:start + size]
+            u = torch.rand(part.shape, generator=generator, device=obs.device, dtype=obs.dtype)
+            part += (u * 2 - 1) * amplitude
+        start += size
+    return noisy

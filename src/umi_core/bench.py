@@ -102,7 +102,7 @@ class BusBenchResult:
 
 def run_bus_bench(rounds: int = 2000, warmup: int = 200, port: int | None = None,
                   progress=None) -> BusBenchResult:
-    port = port or _free_port()
+    port = port or free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     child = subprocess.Popen(
         [sys.executable, "-m", "umi_core.bench", "pong", endpoint],
@@ -181,7 +181,8 @@ def _ping(bus: Bus, rounds: int, warmup: int, progress) -> BusBenchResult:
     )
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port free on loopback right now (for a listener the caller opens at once)."""
     import socket
 
     with socket.socket() as s:

@@ -26,7 +26,7 @@ from umi_sim.backend_warp import _pd_kernel  # the one PD law of the Warp side (
 from umi_sim.model import RobotModel
 from umi_traj.packed import PackedTrajectories
 from umi_wbc.geometry import quat_from_euler_xyz, quat_from_yaw, quat_to_mat, rotation_angle, se3
-from umi_wbc.obs import ObsLayout, build_actor_obs, invert_se3, projected_gravity
+from umi_wbc.obs import ObsLayout, add_noise, build_actor_obs, invert_se3, projected_gravity
 from umi_wbc.train import terms
 from umi_wbc.train.config import EnvConfig
 
@@ -219,8 +219,8 @@ class WbcEnv(VecEnv):
         targets = self._targets_in_task(self._episode_time_s().unsqueeze(-1) + self.target_times)
         args = (self.layout, self.qpos[:, 7:], self.qvel[:, 6:], base_quat, self.qvel[:, 3:6], tcp_delayed, base,
                 targets, self.action, self.default_q)
-        actor = build_actor_obs(*args, noise=self._gen)
         clean = build_actor_obs(*args)
+        actor = add_noise(self.layout, clean, self._gen)
         rot = quat_to_mat(base_quat)
         lin_vel_body = (rot.transpose(-1, -2) @ self.qvel[:, 0:3].unsqueeze(-1)).squeeze(-1)
         privileged = torch.cat((lin_vel_body, self.kp_ratio, self.kd_ratio, self.geom_friction[:, self.dr_geoms[0], :1],
@@ -366,12 +366,9 @@ class WbcEnv(VecEnv):
         dr = self.cfg.randomisation
         if not dr.enabled:
             return False
-        steps = self.episode_length_buf
         changed = False
-        push_every = max(1, round(dr.push_every_s / self.dt))
-        push = (steps % push_every == 0) & (steps > 0)
-        if dr.pushes and push.any():
-            ids = push.nonzero(as_tuple=False).squeeze(-1)
+        ids = self._due(dr.push_every_s) if dr.pushes else None
+        if ids is not None and ids.numel():
             k = ids.numel()
             self.qvel[ids, 0:2] += self._uniform((k, 2), -dr.push_linear_mps, dr.push_linear_mps)
             w_world = torch.zeros(k, 3, device=self.device)
@@ -379,10 +376,8 @@ class WbcEnv(VecEnv):
             rot = quat_to_mat(self.qpos[ids, 3:7])
             self.qvel[ids, 3:6] += (rot.transpose(-1, -2) @ w_world.unsqueeze(-1)).squeeze(-1)
             changed = True
-        transport_every = max(1, round(dr.transport_every_s / self.dt))
-        transport = (steps % transport_every == 0) & (steps > 0)
-        if dr.transports and transport.any():
-            ids = transport.nonzero(as_tuple=False).squeeze(-1)
+        ids = self._due(dr.transport_every_s) if dr.transports else None
+        if ids is not None and ids.numel():
             k = ids.numel()
             # The robot appears moved by a random rigid motion about its base (an odometry jump): the targets
             # move by the inverse, so the task frame jumps while the physics goes on untouched.
@@ -393,6 +388,12 @@ class WbcEnv(VecEnv):
             move = se3(rot, base + d_pos - (rot @ base.unsqueeze(-1)).squeeze(-1))
             self.task_offset[ids] = invert_se3(move) @ self.task_offset[ids]
         return changed
+
+    def _due(self, every_s: float) -> torch.Tensor:
+        """Envs whose episode has just completed another ``every_s`` (pushes, transports)."""
+        steps = self.episode_length_buf
+        every = max(1, round(every_s / self.dt))
+        return ((steps % every == 0) & (steps > 0)).nonzero(as_tuple=False).squeeze(-1)
 
     def _step_curriculum(self) -> None:
         cur = self.cfg.curriculum

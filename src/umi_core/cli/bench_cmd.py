@@ -12,7 +12,7 @@ from rich.progress import Progress
 from rich.table import Table
 
 from umi_core.cli import app
-from umi_core.cli.common import JsonOpt, console
+from umi_core.cli.common import JsonOpt, console, fail
 
 bench_app = typer.Typer(help="Benchmarks (ratios measured side by side in one run).", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
@@ -55,7 +55,7 @@ def sim(
     try:
         from umi_sim.bench import run_sim_bench
     except ImportError as exc:
-        raise typer.BadParameter(f"the simulator is not installed ({exc}): pip install -e '.[sim]'") from None
+        fail(f"the simulator is not installed ({exc}): pip install -e '.[sim]'")
     worlds = [int(w) for w in warp_worlds.split(",") if w.strip()]
     with console.status("measuring the simulator"):
         result = run_sim_bench(seconds, worlds, device=device, cpu_rtf=cpu_rtf)
