@@ -131,8 +131,6 @@ class OdomService(Service):
             self.last_latency_s = latency_s
 
     def metrics(self) -> dict[str, float]:
-        if getattr(self, "source", None) is None:  # the status thread may ask before setup() is done
-            return {}
         out = {"published": self.published, "published_predicted": self.published_predicted,
                "handler_errors": self.handler_errors, "last_latency_s": self.last_latency_s}
         out.update(self.source.metrics())

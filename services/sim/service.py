@@ -276,8 +276,6 @@ class SimService(Service):
 
     # --- status -----------------------------------------------------------------------------------------------
     def metrics(self) -> dict[str, float]:
-        if not hasattr(self, "camera"):  # the status reporter may ask before setup() has finished
-            return {}
         out = {
             "sim_time_s": self.sim_time_s,
             "realtime_factor": self._rtf,

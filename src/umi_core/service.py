@@ -131,6 +131,7 @@ class Service:
         self.last_event = ""
         self._events = RateLimitedLog(self.log, interval_s=10.0)
         self.loop: RateLoop | None = None
+        self.setup_done = False  # set when setup() has returned; the status reporter asks for metrics() only then
 
     # --- hooks -------------------------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -160,6 +161,7 @@ class Service:
         """setup, loop until stopped, teardown (the runtime in umi_core.run calls this)."""
         try:
             self.setup()  # inside the try: a setup() that fails half-way still gets its teardown()
+            self.setup_done = True
             self.state = State.STATE_RUNNING
             if self.cfg.rate_hz:
                 self.loop = RateLoop(self.cfg.rate_hz)
@@ -213,7 +215,8 @@ class StatusReporter:
         status.rejected = self._bus.rejected
         status.inputs.extend(s.stats.snapshot().to_proto() for s in self._bus.subscribers)
         try:
-            for k, v in svc.metrics().items():
+            # metrics() reads what setup() makes: asked only once setup() has completed.
+            for k, v in (svc.metrics() if svc.setup_done else {}).items():
                 status.metrics[k] = float(v)
         except Exception as exc:  # a broken metrics() must not take the status down
             svc.event(f"metrics() failed: {exc}")
