@@ -4,7 +4,8 @@ Each of N episodes runs in its own environment for 17 s (config.eval_config): fu
 pushes or transports, init noise +-5 cm / +-0.1 rad yaw / joints within 5 %, 10 ms pose latency. Errors are
 averaged over every step of every episode while it lasts; an episode survives when it reaches 17 s with no
 terminal contact (any contact other than the feet or the gripper, > 1 N). Power: sum |tau| * Kt * V with the
-official constants (robot spec), averaged over the steps.
+official constants (robot spec), averaged over the steps. The *_episode_std keys are the spread of the
+per-episode means.
 """
 
 from __future__ import annotations
@@ -53,11 +54,18 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         if progress is not None:
             progress(k + 1, env.max_episode_length)
     n = steps.sum().clamp(min=1)
+    per_episode = {  # each episode's mean over its steps: the spread that a few-episode check compares against
+        "pos_err_cm": pos_sum / steps.clamp(min=1) * 100.0,
+        "orn_err_deg": orn_sum / steps.clamp(min=1) * 180.0 / math.pi,
+        "power_w": power_sum / steps.clamp(min=1),
+    }
+    spread = {f"{k}_episode_std": float(v.std()) if episodes > 1 else 0.0 for k, v in per_episode.items()}
     return {
         "pos_err_cm": float(pos_sum.sum() / n * 100.0),
         "orn_err_deg": float(orn_sum.sum() / n * 180.0 / math.pi),
         "survival_pct": float(alive.float().mean() * 100.0),
         "power_w": float(power_sum.sum() / n),
+        **spread,
         "episodes": episodes,
         "episode_s": episode_s,
         "device": device,

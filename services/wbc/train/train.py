@@ -7,6 +7,7 @@ configuration (config.json) and, at the end, the exported controller (controller
 from __future__ import annotations
 
 import json
+import statistics
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -44,22 +45,43 @@ def export_controller(runner, env: WbcEnv, out_dir: Path, **provenance) -> Path:
     return out_dir
 
 
-def _report_progress(runner, progress) -> None:
-    """Call progress(done, total, tracking errors) after every iteration, from rsl-rl's own per-iteration log."""
-    log = runner.logger.log
+class _IterationLog:
+    """One JSON line per PPO iteration in <run>/metrics.jsonl (curves without TensorBoard: umi wbc curves), and
+    progress(done, total, pos err, orn err) for the CLI's bar. Hooks rsl-rl's own per-iteration log call."""
 
-    def log_and_report(*args, **kwargs):
-        log(*args, **kwargs)
-        env = runner.env
-        progress(kwargs["it"] + 1 - kwargs["start_it"], kwargs["total_it"] - kwargs["start_it"],
-                 float(env.err_ema[0]), float(env.err_ema[1]))
+    def __init__(self, runner, path: Path, total: int, progress=None):
+        self.runner, self.progress, self.t0 = runner, progress, time.perf_counter()
+        self.done, self.total, self.collect_s = 0, total, 0.0
+        self.file = path.open("a")
+        self._log = runner.logger.log
+        runner.logger.log = self
 
-    runner.logger.log = log_and_report
+    def __call__(self, *args, **kwargs):
+        self._log(*args, **kwargs)
+        env, lg = self.runner.env, self.runner.logger
+        row = {
+            "it": kwargs["it"], "wall_s": round(time.perf_counter() - self.t0, 3),
+            "collect_s": round(kwargs["collect_time"], 4), "learn_s": round(kwargs["learn_time"], 4),
+            "mean_reward": statistics.mean(lg.rewbuffer) if lg.rewbuffer else None,
+            "mean_episode_s": statistics.mean(lg.lenbuffer) * env.dt if lg.lenbuffer else None,
+            "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1]),
+            "sigma_pos_m": env.cfg.curriculum.pos_sigmas_m[env.sigma_level[0]],
+            "sigma_orn_rad": env.cfg.curriculum.orn_sigmas_rad[env.sigma_level[1]],
+            "action_std": float(kwargs["action_std"].mean()),
+        }
+        self.file.write(json.dumps(row) + "\n")
+        self.file.flush()
+        self.done += 1
+        self.collect_s += kwargs["collect_time"]
+        if self.progress is not None:
+            self.progress(self.done, self.total, row["pos_err_m"], row["orn_err_rad"])
 
 
 def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "ours", iterations: int = 1500,
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
-          num_steps_per_env: int = 24, fast: bool = True, progress=None) -> dict:
+          num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
+          progress=None) -> dict:
+    """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations)."""
     from rsl_rl.runners import OnPolicyRunner
 
     out_dir = Path(out_dir)
@@ -70,20 +92,31 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         "variant": variant, "trajectories": str(trajectories), "num_envs": num_envs, "seed": seed,
         "env": asdict(env.cfg), "ppo": train_cfg}, indent=1, default=str))
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(out_dir), device=device)
-    if progress is not None:
-        _report_progress(runner, progress)
+    log = _IterationLog(runner, out_dir / "metrics.jsonl", iterations, progress)
     if resume is not None:
         runner.load(str(resume))
+        runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
     t0 = time.perf_counter()
-    runner.learn(iterations, init_at_random_ep_len=resume is None)
+    done = 0
+    while done < iterations:
+        # Chunks of save_interval iterations, so that a wall-clock budget ends at a checkpoint.
+        chunk = min(train_cfg["save_interval"], iterations - done)
+        runner.learn(chunk, init_at_random_ep_len=resume is None and done == 0)
+        runner.current_learning_iteration += 1
+        done += chunk
+        if max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s:
+            break
+    log.file.close()
     wall_s = time.perf_counter() - t0
-    env_steps = iterations * num_steps_per_env * num_envs
-    runner.save(str(out_dir / f"model_{runner.current_learning_iteration}.pt"))
-    export_controller(runner, env, out_dir, variant=variant, iterations=runner.current_learning_iteration + 1,
+    total_iterations = runner.current_learning_iteration
+    env_steps = done * num_steps_per_env * num_envs
+    export_controller(runner, env, out_dir, variant=variant, iterations=total_iterations,
                       trajectories=str(trajectories), env_steps=env_steps, train_wall_s=wall_s)
-    result = {"out_dir": str(out_dir), "iterations": runner.current_learning_iteration + 1, "wall_s": wall_s,
-              "env_steps": env_steps, "env_steps_per_s": env_steps / wall_s,
-              "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1])}
+    result = {"out_dir": str(out_dir), "variant": variant, "iterations": total_iterations, "this_run_iterations": done,
+              "wall_s": wall_s, "env_steps": env_steps, "env_steps_per_s": env_steps / wall_s,
+              "collect_env_steps_per_s": env_steps / max(log.collect_s, 1e-9),
+              "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1]),
+              "sigma_level": list(env.sigma_level), "device": device, "num_envs": num_envs}
     (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
     if torch.cuda.is_available():
         torch.cuda.synchronize()

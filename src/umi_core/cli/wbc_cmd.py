@@ -28,6 +28,8 @@ def train(
     steps_per_env: Annotated[int, typer.Option(help="rollout length per iteration")] = 24,
     seed: int = 0,
     resume: Annotated[Path | None, typer.Option(help="an rsl-rl checkpoint (model_<it>.pt) to continue")] = None,
+    minutes: Annotated[float | None, typer.Option(help="stop at the first checkpoint after this wall-clock time")]
+    = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
@@ -54,6 +56,7 @@ def train(
 
             result = run_train(trajectories, out, variant=variant, iterations=iterations, num_envs=envs,
                                device=device, seed=seed, resume=resume, num_steps_per_env=steps_per_env,
+                               max_wall_s=None if minutes is None else minutes * 60.0,
                                progress=progress)
     except TrajectoryFormatError as exc:
         fail(str(exc))
@@ -96,3 +99,22 @@ def evaluate(
         return
     console.print(f"pos err {result['pos_err_cm']:.2f} cm, orn err {result['orn_err_deg']:.2f} deg, survival "
                   f"{result['survival_pct']:.1f} %, power {result['power_w']:.0f} W over {episodes} episodes")
+
+
+@wbc_app.command()
+def curves(
+    runs: Annotated[list[Path], typer.Argument(help="run directories (umi wbc train --out); label = folder name")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write")] = Path("wbc_curves.png"),
+    wall_clock: Annotated[bool, typer.Option(help="x axis in seconds instead of iterations")] = False,
+) -> None:
+    """Plot training curves (return, tracking errors, episode length) of one or more runs into one PNG."""
+    from umi_wbc.train.curves import plot_curves
+
+    labels = {r.name: r for r in runs}
+    if len(labels) != len(runs):
+        fail("two runs share a folder name; give runs in differently named folders")
+    try:
+        path = plot_curves(labels, out, x="wall_s" if wall_clock else "it")
+    except FileNotFoundError as exc:
+        fail(str(exc))
+    console.print(f"wrote {path}")

@@ -1,0 +1,48 @@
+"""Training curves from runs' metrics.jsonl (written every PPO iteration by train.py): one PNG, a run per line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+PANELS = (  # (metrics key, axis label, scale)
+    ("mean_reward", "mean episode return", 1.0),
+    ("pos_err_m", "position error EMA (cm)", 100.0),
+    ("orn_err_rad", "orientation error EMA (deg)", 57.29577951308232),
+    ("mean_episode_s", "mean episode length (s)", 1.0),
+)
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: give a run directory made by `umi wbc train`")
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def plot_curves(runs: dict[str, str | Path], out_png: str | Path, x: str = "it") -> Path:
+    """runs: label -> run directory; x: "it" (PPO iterations) or "wall_s"."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display on the GPU box or CI
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.4))
+    for label, run in runs.items():
+        rows = read_metrics(run)
+        for ax, (key, ylabel, scale) in zip(axes, PANELS, strict=True):
+            pts = [(r[x], r[key] * scale) for r in rows if r.get(key) is not None]
+            if pts:
+                ax.plot(*zip(*pts, strict=True), label=label, linewidth=1.2)
+            ax.set_ylabel(ylabel)
+            ax.set_xlabel("PPO iteration" if x == "it" else "wall clock (s)")
+            ax.grid(alpha=0.3)
+    for ax in axes[1:3]:
+        ax.set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png

@@ -1,0 +1,159 @@
+"""One GPU-machine job of issue 4 (the machine lacks typer/pydantic, so the CLI's functions are called directly).
+
+  python tools/device/wbc_job.py main   --budget-s 520   # env bench, train "ours" (time-boxed), eval 500 toss
+  python tools/device/wbc_job.py ablate --iterations N --variants ours,no_preview,...  # equal-budget Table 1
+
+Everything a job makes lands in $OUT: one tar per run (the exported controller, metrics.jsonl, the last
+checkpoint, TensorBoard events), the JSON results and the log. The equivalent CLI lines, for a machine with the
+full install:  umi traj generate --kind toss --count 1000 --seed 0 -o toss_train.npz
+               umi wbc train -t toss_train.npz -o runs/ours --envs 4096 --minutes 7
+               umi wbc eval -c runs/ours -t toss_eval.npz --episodes 500 --device cuda:0 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import time
+from pathlib import Path
+
+T0 = time.perf_counter()
+OUT = Path(os.environ.get("OUT", "/tmp/out"))
+WORK = Path("/tmp/wbc_job")
+
+
+def log(msg: str) -> None:
+    print(f"[{time.perf_counter() - T0:6.1f} s] {msg}", flush=True)
+
+
+def trajectories(kind: str, count: int, seed: int) -> Path:
+    from umi_traj.generators import generate
+
+    path = WORK / f"{kind}_{count}_s{seed}.npz"
+    if not path.exists():
+        generate(kind, count=count, seed=seed).save(path)
+        log(f"generated {path.name}")
+    return path
+
+
+def pack_run(run: Path, name: str) -> None:
+    """The run without its intermediate checkpoints (the last one stays, for --resume)."""
+    ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    keep_ckpt = ckpts[-1] if ckpts else None
+    with tarfile.open(OUT / f"{name}.tgz", "w:gz") as tar:
+        for p in sorted(run.rglob("*")):
+            if p.is_file() and (not p.name.startswith("model_") or p == keep_ckpt):
+                tar.add(p, arcname=f"{name}/{p.relative_to(run)}")
+
+
+def env_bench(envs: int) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-m", "umi_wbc.train.bench", "--envs", str(envs), "--seconds", "5"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    if out.returncode != 0:
+        log(f"env bench failed: {out.stderr[-2000:]}")
+        return {"error": out.stderr[-500:]}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def train_and_eval(
+    variant: str,
+    train_traj: Path,
+    eval_traj: Path,
+    run: Path,
+    iterations: int,
+    max_wall_s: float | None,
+    episodes: int,
+    resume: Path | None = None,
+) -> dict:
+    from umi_wbc.train.eval import evaluate
+    from umi_wbc.train.train import train
+
+    log(f"train {variant}: {iterations} it max, {max_wall_s} s max, on {train_traj.name}")
+    result = train(
+        train_traj,
+        run,
+        variant=variant,
+        iterations=iterations,
+        num_envs=ARGS.envs,
+        device=ARGS.device,
+        max_wall_s=max_wall_s,
+        resume=resume,
+    )
+    log(f"trained {variant}: {json.dumps(result)}")
+    t = time.perf_counter()
+    ev = evaluate(run, eval_traj, episodes=episodes, device=ARGS.device, episode_s=ARGS.episode_s)
+    ev["eval_wall_s"] = time.perf_counter() - t
+    ev["variant"] = variant
+    ev["train"] = result
+    log(f"eval {variant}: {json.dumps(ev)}")
+    (run / "eval_toss.json").write_text(json.dumps(ev, indent=1))
+    return ev
+
+
+def main(args) -> None:
+    import torch
+
+    gpu = torch.cuda.get_device_name() if torch.cuda.is_available() else "cpu"
+    log(f"gpu: {gpu}")
+    toss_train = trajectories("toss", args.traj_count, 0)
+    toss_eval = trajectories("toss", args.episodes, 1)
+    results: dict = {"gpu": gpu}
+    if args.bench:
+        results["env_bench"] = env_bench(args.envs)
+        log(f"env bench: {json.dumps(results['env_bench'])}")
+        (OUT / "env_bench.json").write_text(json.dumps(results["env_bench"], indent=1))
+    run = WORK / "ours"
+    resume = None
+    if args.resume:
+        ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+        resume = ckpts[-1]
+    left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
+    results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
+    pack_run(run, "ours")
+    (OUT / "main.json").write_text(json.dumps(results, indent=1))
+
+
+def ablate(args) -> None:
+    toss_train = trajectories("toss", args.traj_count, 0)
+    toss_eval = trajectories("toss", args.episodes, 1)
+    random_train = trajectories("random", max(1, args.traj_count // 3), 0)
+    rows = {}
+    for variant in args.variants.split(","):
+        train_traj = random_train if variant in ("random_traj", "deepwbc") else toss_train
+        run = WORK / f"abl_{variant}"
+        rows[variant] = train_and_eval(variant, train_traj, toss_eval, run, args.iterations, None, args.episodes)
+        (OUT / "ablation.json").write_text(json.dumps(rows, indent=1))
+        pack_run(run, f"abl_{variant}")
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers(dest="job", required=True)
+    m = sub.add_parser("main")
+    m.add_argument("--budget-s", type=float, default=520.0, help="the whole job, bench and eval included")
+    m.add_argument("--reserve-s", type=float, default=60.0, help="kept for export, eval and packing")
+    m.add_argument("--iterations", type=int, default=3000)
+    m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/ours from its last checkpoint")
+    m.add_argument("--no-bench", dest="bench", action="store_false")
+    a = sub.add_parser("ablate")
+    a.add_argument("--iterations", type=int, required=True)
+    a.add_argument("--variants", default="ours,no_preview,body_frame,random_traj,deepwbc")
+    for q in (m, a):
+        q.add_argument("--envs", type=int, default=4096)
+        q.add_argument("--device", default="cuda:0")
+        q.add_argument("--episodes", type=int, default=500)
+        q.add_argument("--episode-s", type=float, default=17.0)
+        q.add_argument("--traj-count", type=int, default=1000)
+    args = ARGS = p.parse_args()
+    WORK.mkdir(parents=True, exist_ok=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    main(args) if args.job == "main" else ablate(args)
+    log("done")
