@@ -126,6 +126,19 @@ def ablate(args) -> None:
     toss_eval = trajectories("toss", args.episodes, 1)
     random_train = trajectories("random", max(1, args.traj_count // 3), 0)
     rows = {}
+    if args.bench:
+        rows["env_bench"] = env_bench(args.envs)
+        log(f"env bench: {json.dumps(rows['env_bench'])}")
+    if args.ours_run:
+        # "ours" at the same budget: the main run's checkpoint after the same number of iterations.
+        from umi_wbc.train.eval import evaluate
+        from umi_wbc.train.train import export_checkpoint
+
+        ckpt = Path(args.ours_run) / f"model_{args.iterations - 1}.pt"
+        ctrl = export_checkpoint(args.ours_run, ckpt, WORK / "abl_ours", device=args.device)
+        rows["ours"] = evaluate(ctrl, toss_eval, episodes=args.episodes, device=args.device,
+                                episode_s=args.episode_s)
+        log(f"eval ours@{args.iterations}: {json.dumps(rows['ours'])}")
     for variant in args.variants.split(","):
         train_traj = random_train if variant in ("random_traj", "deepwbc") else toss_train
         run = WORK / f"abl_{variant}"
@@ -146,6 +159,8 @@ if __name__ == "__main__":
     a = sub.add_parser("ablate")
     a.add_argument("--iterations", type=int, required=True)
     a.add_argument("--variants", default="ours,no_preview,body_frame,random_traj,deepwbc")
+    a.add_argument("--ours-run", help="take the ours row from this run's checkpoint at --iterations")
+    a.add_argument("--no-bench", dest="bench", action="store_false")
     for q in (m, a):
         q.add_argument("--envs", type=int, default=4096)
         q.add_argument("--device", default="cuda:0")

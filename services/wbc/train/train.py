@@ -121,3 +121,18 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     if torch.cuda.is_available():
         torch.cuda.synchronize()
     return result
+
+
+def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path, device: str = "cpu") -> Path:
+    """Export an intermediate checkpoint of a run (e.g. model_299.pt) as a controller, with the run's config."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    run_dir = Path(run_dir)
+    config = json.loads((run_dir / "config.json").read_text())
+    env = make_env(config["trajectories"], config["variant"], 2, device, config["seed"])
+    runner = OnPolicyRunner(env, config["ppo"], log_dir=None, device=device)
+    runner.load(str(checkpoint))
+    done = int(Path(checkpoint).stem.split("_")[-1]) + 1
+    return export_controller(runner, env, Path(out_dir), variant=config["variant"], iterations=done,
+                             trajectories=config["trajectories"], checkpoint=str(checkpoint),
+                             env_steps=done * config["ppo"]["num_steps_per_env"] * config["num_envs"])
