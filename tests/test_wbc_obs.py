@@ -83,7 +83,10 @@ def _state(**kw) -> terms.StepState:
 def test_reward_terms_on_hand_made_states():
     s = _state()
     assert terms.pose_reaching(s, 0.1, 0.5).item() == pytest.approx(1.0)  # zero error: the maximum
-    assert terms.pose_reaching(_state(pos_err_m=torch.tensor([0.1])), 0.1, 0.5).item() == pytest.approx(math.exp(-1))
+    # e_pos = 0.1 m, sigma 0.01 m^2: exp(-1); e_orn = 0.5 rad, sigma 0.5 rad: exp(-1) more
+    assert terms.pose_reaching(_state(pos_err_m=torch.tensor([0.1])), 0.01, 0.5).item() == pytest.approx(math.exp(-1))
+    both = _state(pos_err_m=torch.tensor([0.1]), orn_err_rad=torch.tensor([0.5]))
+    assert terms.pose_reaching(both, 0.01, 0.5).item() == pytest.approx(math.exp(-2))
     lo, hi = torch.tensor(SPEC.joint_range_rad).T
     assert terms.joint_limit(s, lo, hi, 0.9).item() == 0.0
     q = s.q_rad.clone()

@@ -23,7 +23,7 @@ class RewardTerm:
 def reward_table() -> dict[str, RewardTerm]:
     """facts/wbc-training.md "Rewards"; every term is multiplied by the policy dt, the total clipped at >= 0."""
     return {
-        "pose_reaching": RewardTerm(4.0),  # paper eq.: exp(-(e_pos / s_pos + e_orn / s_orn)), sigmas by curriculum
+        "pose_reaching": RewardTerm(4.0),  # code: exp(-e_pos^2 / s_pos) * exp(-e_orn / s_orn), sigmas by curriculum
         "joint_limit": RewardTerm(-10.0, {"soft_ratio": 0.9}),  # linear beyond 90 % of the range
         "joint_acc": RewardTerm(-2.5e-7),  # sum acc^2
         "joint_torque": RewardTerm(-1e-4),  # sum tau^2
@@ -41,7 +41,7 @@ def reward_table() -> dict[str, RewardTerm]:
 class Curriculum:
     """Sigma curriculum on an EMA of the tracking errors, stepped at resets (facts)."""
 
-    pos_sigmas_m: tuple[float, ...] = (2.0, 1.0, 0.5, 0.1, 0.05, 0.01, 0.005)
+    pos_sigmas_m2: tuple[float, ...] = (2.0, 1.0, 0.5, 0.1, 0.05, 0.01, 0.005)  # divides e_pos^2
     pos_thresholds_m: tuple[float, ...] = (100.0, 1.0, 0.8, 0.5, 0.4, 0.2, 0.1)
     orn_sigmas_rad: tuple[float, ...] = (8.0, 4.0, 2.0, 1.0, 0.5)
     orn_thresholds_rad: tuple[float, ...] = (100.0, 1.0, 0.8, 0.6, 0.2)

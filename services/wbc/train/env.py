@@ -69,6 +69,7 @@ class WbcEnv(VecEnv):
         self.layout = ObsLayout(self.spec.joint_names, self.spec.default_joint_pos_rad,
                                 target_times_s=tuple(cfg.target_times_s), target_frame=cfg.target_frame)
         self._gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        wp.init()  # device_from_torch needs the runtime up
         self._wp_device = wp.device_from_torch(self.device) if self.device.type == "cuda" else wp.get_device("cpu")
         if self._wp_device.is_cuda:
             # One CUDA stream for torch and Warp: the two share memory without copies, so their work must be
@@ -261,7 +262,7 @@ class WbcEnv(VecEnv):
             hip_xy_m=self.xpos[:, self.thigh_bodies, :2], contact_force_n=contact_force, policy_dt_s=self.dt,
         )
         cur = cfg.curriculum
-        sigma_pos = cur.pos_sigmas_m[self.sigma_level[0]]
+        sigma_pos = cur.pos_sigmas_m2[self.sigma_level[0]]
         sigma_orn = cur.orn_sigmas_rad[self.sigma_level[1]]
         values = {
             "pose_reaching": terms.pose_reaching(state, sigma_pos, sigma_orn),
@@ -296,7 +297,7 @@ class WbcEnv(VecEnv):
         self.err_ema = (1 - cur.ema_rate) * self.err_ema + cur.ema_rate * torch.stack(
             (torch.nan_to_num(pos_err, nan=1.0).mean(), torch.nan_to_num(orn_err, nan=1.0).mean()))
         log.update({"/track/pos_err_m": pos_err.mean(), "/track/orn_err_rad": orn_err.mean(),
-                    "/curriculum/sigma_pos_m": sigma_pos, "/curriculum/sigma_orn_rad": sigma_orn,
+                    "/curriculum/sigma_pos_m2": sigma_pos, "/curriculum/sigma_orn_rad": sigma_orn,
                     "/episode/terminated": terminal.float().mean(), "/episode/nan_resets": float(self.nan_resets)})
 
         # --- perturbations (pushes, transports) and resets -----------------------------------------------
@@ -397,7 +398,7 @@ class WbcEnv(VecEnv):
 
     def _step_curriculum(self) -> None:
         cur = self.cfg.curriculum
-        for axis, thresholds, sigmas in ((0, cur.pos_thresholds_m, cur.pos_sigmas_m),
+        for axis, thresholds, sigmas in ((0, cur.pos_thresholds_m, cur.pos_sigmas_m2),
                                          (1, cur.orn_thresholds_rad, cur.orn_sigmas_rad)):
             level = self.sigma_level[axis]
             if level + 1 < len(sigmas) and float(self.err_ema[axis]) < thresholds[level + 1]:

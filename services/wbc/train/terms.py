@@ -31,9 +31,11 @@ class StepState:
     policy_dt_s: float
 
 
-def pose_reaching(s: StepState, sigma_pos_m: torch.Tensor, sigma_orn_rad: torch.Tensor) -> torch.Tensor:
-    # Paper's form: exp(-(e_pos / s_pos + e_orn / s_orn)) (the official code multiplies two exponentials instead).
-    return torch.exp(-(s.pos_err_m / sigma_pos_m + s.orn_err_rad / sigma_orn_rad))
+def pose_reaching(s: StepState, sigma_pos_m2: torch.Tensor, sigma_orn_rad: torch.Tensor) -> torch.Tensor:
+    # The official code's form exp(-e_pos^2 / s_pos) * exp(-e_orn / s_orn), not the paper's exp(-(e_pos / s_pos +
+    # e_orn / s_orn)): the curriculum's thresholds were tuned for it. With the paper's linear position term, an
+    # error of 0.39 m already sets s_pos = 0.05 and the reward vanishes (exp(-7.8)) before the policy can reach.
+    return torch.exp(-(s.pos_err_m.square() / sigma_pos_m2 + s.orn_err_rad / sigma_orn_rad))
 
 
 def joint_limit(s: StepState, lo: torch.Tensor, hi: torch.Tensor, soft_ratio: float) -> torch.Tensor:
