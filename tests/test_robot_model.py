@@ -113,3 +113,24 @@ def test_ten_second_stand_holds(backend):
     assert r.stand_height_drift_m < 0.03, r
     assert r.non_foot_contacts == [], r
     assert 0.2 < r.stand_height_m < 0.35, r
+
+
+@pytest.mark.parametrize("friction", [0.1, 8.0])  # the ends of the training randomisation (facts)
+def test_contact_stays_stiff_across_the_training_friction_range(friction):
+    """Standing under the default PD for 1 s, the trunk height does not depend on the floor's friction and only
+    the feet touch it (with pyramidal cones, friction 8 let the robot sink until it lay on the floor)."""
+    model = RobotModel(SPEC)
+    m = model.mj
+    for g in (*model.foot_geom_ids, model.floor_geom_id):
+        m.geom_friction[g, 0] = friction
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key(SPEC.home_keyframe).id)
+    kp, kd, q0 = np.array(SPEC.kp), np.array(SPEC.kd), np.array(SPEC.default_joint_pos_rad)
+    limit = np.array(SPEC.torque_limit_nm)
+    for _ in range(200):
+        d.ctrl[:] = np.clip(kp * (q0 - d.qpos[7:]) - kd * d.qvel[6:], -limit, limit)
+        mujoco.mj_step(m, d)
+    feet = set(model.foot_geom_ids)
+    others = [m.geom(c.geom2).name for c in d.contact[: d.ncon] if c.geom1 not in feet and c.geom2 not in feet]
+    assert others == []
+    assert d.qpos[2] == pytest.approx(0.277, abs=0.01)

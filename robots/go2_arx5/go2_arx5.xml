@@ -15,7 +15,9 @@ tests/test_robot_model.py: the spec is the source of truth, this file must agree
 <mujoco model="go2_arx5">
   <compiler angle="radian" autolimits="true"/>
   <!-- ls_iterations 20: with 10, MuJoCo Warp at 4096 worlds reported worlds hitting the line-search limit. -->
-  <option timestep="0.005" integrator="implicitfast" cone="pyramidal" iterations="20" ls_iterations="20"/>
+  <!-- Elliptic cones (impratio 1): with pyramidal cones the contact goes soft as friction grows (at mu = 3 the
+       robot sinks 0.1 m into the floor, at mu = 8 it lies on it), and training randomises mu over [0.1, 8]. -->
+  <option timestep="0.005" integrator="implicitfast" cone="elliptic" impratio="1" iterations="20" ls_iterations="20"/>
 
   <default>
     <default class="go2_arx5">

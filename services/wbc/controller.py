@@ -20,6 +20,8 @@ from umi_robots import RobotSpec
 from umi_wbc.obs import LayoutMismatch, ObsLayout
 
 METADATA_FORMAT = "umi-wbc-controller/1"
+# The trained controller the WBC service loads unless told otherwise (docs/wbc.md says how it was trained).
+DEFAULT_CONTROLLER_DIR = Path(__file__).parent / "controllers" / "default"
 
 
 @dataclass
