@@ -1,0 +1,105 @@
+"""One controller step on the robot: joint state + base pose + targets -> the shared observation -> joint targets.
+
+The observation is built by umi_wbc.obs.build_actor_obs, the function the training environment calls, from the
+same quantities: joint positions and velocities, the IMU gyro (base angular velocity in the base frame), the base
+orientation in the task frame (odometry), the TCP pose in the task frame (odometry x forward kinematics of the
+measured joints: the pose latency is the odometry's own) and the preview targets. Targets are joint positions
+q* = default + action_scale * action, clipped to the joint ranges; anything non-finite raises instead of leaving.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from umi_robots import RobotSpec
+from umi_sim.model import RobotModel
+from umi_wbc.controller import Controller
+from umi_wbc.obs import build_actor_obs
+
+
+class NonFiniteAction(RuntimeError):
+    """The controller produced a non-finite action: the step's command must not be sent."""
+
+
+@dataclass
+class StepInput:
+    q_rad: np.ndarray  # (n,)
+    dq_radps: np.ndarray  # (n,)
+    gyro_radps: np.ndarray  # (3,) base frame
+    base_in_task: np.ndarray  # (4, 4)
+    targets_in_task: np.ndarray  # (N, 4, 4) at the controller's target times from now
+
+
+def se3_np(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = rot
+    t[:3, 3] = pos
+    return t
+
+
+def quat_to_mat_np(q_wxyz: np.ndarray) -> np.ndarray:
+    m = np.empty(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q_wxyz, dtype=np.float64))
+    return m.reshape(3, 3)
+
+
+class WbcRuntime:
+    def __init__(self, controller: Controller, spec: RobotSpec, model: RobotModel | None = None):
+        self.ctrl = controller
+        self.spec = spec
+        self.layout = controller.layout
+        self.model = model or RobotModel(spec, scene=False)
+        self._kin = mujoco.MjData(self.model.mj)
+        self._tcp = self.model.tcp_site_id
+        self.default_q = np.asarray(spec.default_joint_pos_rad, dtype=np.float64)
+        rng = np.asarray(spec.joint_range_rad, dtype=np.float64)
+        self.q_lo, self.q_hi = rng[:, 0], rng[:, 1]
+        self._default_t = torch.tensor(self.default_q, dtype=torch.float32)
+        self.last_action = np.zeros(spec.n_joints)
+        torch.set_num_threads(1)  # one core: a 132 -> 18 MLP gains nothing from threads and loses to their wake-ups
+
+    def tcp_in_base(self, q_rad: np.ndarray) -> np.ndarray:
+        """Forward kinematics of the measured joints with the base at the origin."""
+        d = self._kin
+        d.qpos[:3] = 0.0
+        d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+        d.qpos[7:] = q_rad
+        mujoco.mj_kinematics(self.model.mj, d)
+        return se3_np(d.site_xmat[self._tcp].reshape(3, 3), d.site_xpos[self._tcp])
+
+    def tcp_in_task(self, q_rad: np.ndarray, base_in_task: np.ndarray) -> np.ndarray:
+        return base_in_task @ self.tcp_in_base(q_rad)
+
+    def reset(self) -> None:
+        """Forget the last action (the policy starts from the default pose, as every training episode did)."""
+        self.last_action[:] = 0.0
+
+    def observation(self, x: StepInput) -> torch.Tensor:
+        f = torch.float32
+        base = torch.as_tensor(x.base_in_task, dtype=f).unsqueeze(0)
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(x.base_in_task[:3, :3]).reshape(9))
+        return build_actor_obs(
+            self.layout,
+            torch.as_tensor(x.q_rad, dtype=f).unsqueeze(0),
+            torch.as_tensor(x.dq_radps, dtype=f).unsqueeze(0),
+            torch.as_tensor(quat, dtype=f).unsqueeze(0),
+            torch.as_tensor(x.gyro_radps, dtype=f).unsqueeze(0),
+            torch.as_tensor(self.tcp_in_task(x.q_rad, x.base_in_task), dtype=f).unsqueeze(0),
+            base,
+            torch.as_tensor(x.targets_in_task, dtype=f).unsqueeze(0),
+            torch.as_tensor(self.last_action, dtype=f).unsqueeze(0),
+            self._default_t,
+        )
+
+    def step(self, x: StepInput) -> np.ndarray:
+        """Joint position targets (n,), within the joint ranges; raises NonFiniteAction instead of bad output."""
+        action = self.ctrl.act(self.observation(x))[0].numpy().astype(np.float64)
+        if not np.isfinite(action).all():
+            raise NonFiniteAction("the controller returned a non-finite action")
+        self.last_action = action
+        return np.clip(self.default_q + self.spec.action_scale * action, self.q_lo, self.q_hi)
