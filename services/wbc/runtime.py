@@ -47,6 +47,12 @@ def quat_to_mat_np(q_wxyz: np.ndarray) -> np.ndarray:
     return m.reshape(3, 3)
 
 
+def mat_to_quat_np(rot: np.ndarray) -> np.ndarray:
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))
+    return q
+
+
 class WbcRuntime:
     def __init__(self, controller: Controller, spec: RobotSpec, model: RobotModel | None = None):
         self.ctrl = controller
@@ -81,8 +87,7 @@ class WbcRuntime:
     def observation(self, x: StepInput) -> torch.Tensor:
         f = torch.float32
         base = torch.as_tensor(x.base_in_task, dtype=f).unsqueeze(0)
-        quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(x.base_in_task[:3, :3]).reshape(9))
+        quat = mat_to_quat_np(x.base_in_task[:3, :3])
         return build_actor_obs(
             self.layout,
             torch.as_tensor(x.q_rad, dtype=f).unsqueeze(0),

@@ -1,0 +1,277 @@
+"""The whole-body controller service: 50 Hz task-frame tracking of ``ee/trajectory`` on the robot.
+
+Compose entry::
+
+    wbc:
+      host: robot
+      run: umi_wbc.service:WbcService
+      params: {controller: default, smoothing_s: 0.1}
+
+Subscribes ``joints/state``, ``odom/pose``, ``ee/trajectory``; publishes ``joints/command`` and ``ee/state``.
+
+Modes (the status's ``mode`` metric; every change is an event):
+
+    DAMP --(joint states arrive)--> STAND_UP --(stand_up_s)--> STAND --(trajectory starting near the TCP)--> TRACK
+    TRACK --(stale odometry, or the trajectory ended)--> STAND (holding the last TCP target is the policy's job
+    only while the odometry is fresh); any mode --(inputs stale longer than damp_after_s)--> DAMP
+
+STAND and STAND_UP are a joint-space PD towards the default pose (the executor runs it at its own rate), so they
+need neither the policy nor the odometry. TRACK runs the exported controller on the shared observation. Safety:
+a trajectory is refused (and the robot holds) if a target lies more than ``max_target_distance_m`` from the
+current TCP, or its first target is farther than ``start_max_error_m`` / ``start_max_error_rad`` when tracking
+would start; relative targets are clipped per axis to ``max_relative_target_m``; every command is finite and
+within the joint ranges, or it is not sent (the executor's command timeout then damps).
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field
+
+from umi_core import msgs
+from umi_core.clock import now_ns
+from umi_core.compose import ComposeError
+from umi_core.service import Service, ServiceConfig, Tick
+from umi_robots import load_spec
+from umi_traj.rotations import quat_angle
+from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, load_controller
+from umi_wbc.obs import LayoutMismatch
+from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, quat_to_mat_np, se3_np
+from umi_wbc.trajectory_buffer import TrajectoryBuffer, TrajectoryRejected, validate
+
+MODES = ("DAMP", "STAND_UP", "STAND", "TRACK")
+Mode = msgs.JointCommand.Mode
+
+
+class WbcService(Service):
+    class Config(ServiceConfig):
+        rate_hz: float = 50.0
+        controller: str = Field("default", description="exported controller directory, or 'default' (the "
+                                "committed one, umi_wbc.controller.DEFAULT_CONTROLLER_DIR)")
+        robot_model: str = "go2_arx5"
+        smoothing_s: float = Field(0.1, ge=0.0, description="a new chunk is blended in over this time")
+        stand_up_s: float = Field(2.0, gt=0.0)
+        start_max_error_m: float = 0.1
+        start_max_error_rad: float = 0.5
+        max_target_distance_m: float = 0.5
+        max_relative_target_m: tuple[float, float, float] = (0.5, 0.5, 0.5)
+        state_timeout_s: float = 0.05
+        odom_timeout_s: float = 0.2
+        damp_after_s: float = 1.0
+        policy_id: str = Field("", description="accept trajectories of this policy only ('' = any)")
+
+    cfg: Config
+
+    def setup(self) -> None:
+        cfg = self.cfg
+        try:
+            self.spec = load_spec(cfg.robot_model)
+        except ValueError as exc:
+            raise ComposeError(f"services.{self.name}.params.robot_model: {exc}") from None
+        path = DEFAULT_CONTROLLER_DIR if cfg.controller == "default" else Path(cfg.controller)
+        try:
+            controller = load_controller(path, self.spec)
+        except (FileNotFoundError, LayoutMismatch) as exc:
+            raise ComposeError(f"services.{self.name}.params.controller: {exc}") from None
+        self.rt = WbcRuntime(controller, self.spec)
+        self.target_times_s = np.asarray(controller.layout.target_times_s)
+        self.kp = np.asarray(controller.metadata["kp"])
+        self.kd = np.asarray(controller.metadata["kd"])
+        self.buffer = TrajectoryBuffer(cfg.smoothing_s)
+        self._lock = threading.Lock()  # trajectories arrive on Zenoh's thread, the loop reads the buffer
+        self._pending: msgs.EETrajectory | None = None
+        self.mode = "DAMP"
+        self._mode_since_s = 0.0
+        self._stand_from_q: np.ndarray | None = None
+        self._stale_since_s: float | None = None
+        self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
+                       "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0}
+        self.last_pos_err_m = float("nan")
+        self.cmd_pub = self.bus.publisher("joints/command")
+        self.ee_pub = self.bus.publisher("ee/state")
+        self._cmd = msgs.JointCommand(joint_order_crc32=self.spec.joint_order_crc32)
+        self._ee = msgs.EEState()
+        self.state_sub = self.bus.subscriber("joints/state")
+        self.odom_sub = self.bus.subscriber("odom/pose")
+        self.bus.subscriber("ee/trajectory", self._on_trajectory)
+
+    # --- inputs ----------------------------------------------------------------------------------------------
+    def _on_trajectory(self, msg: msgs.EETrajectory) -> None:
+        if self.cfg.policy_id and msg.policy_id != self.cfg.policy_id:
+            return
+        with self._lock:
+            self._pending = msg
+
+    def _age_s(self, sub, now: int) -> float:
+        msg = sub.latest
+        if msg is None:
+            return float("inf")
+        offset = 0 if msg.header.host == self.bus.host else self.bus.clock.offset_ns(msg.header.host)
+        return (now - (msg.header.stamp_ns - offset)) * 1e-9
+
+    def _set_mode(self, mode: str, now_s: float, why: str) -> None:
+        if mode != self.mode:
+            self.event(f"{self.mode} -> {mode}: {why}")
+            self.mode = mode
+            self._mode_since_s = now_s
+            if mode == "TRACK":
+                self.rt.reset()
+
+    # --- the loop --------------------------------------------------------------------------------------------
+    def step(self, tick: Tick) -> None:
+        cfg = self.cfg
+        now = now_ns()
+        now_s = now * 1e-9
+        js = self.state_sub.latest
+        state_ok = js is not None and self._age_s(self.state_sub, now) <= cfg.state_timeout_s
+        odom_ok = self._age_s(self.odom_sub, now) <= cfg.odom_timeout_s
+        if js is not None and js.joint_order_crc32 not in (0, self.spec.joint_order_crc32):
+            self.counts["wrong_joint_order"] += 1
+            self.event("joints/state has another joint order (CRC): not used")
+            state_ok = False
+        if not state_ok or (self.mode == "TRACK" and not odom_ok):
+            self.counts["stale_state" if not state_ok else "stale_odom"] += 1
+            self._stale_since_s = self._stale_since_s or now_s
+        else:
+            self._stale_since_s = None
+        if self._stale_since_s is not None and now_s - self._stale_since_s > cfg.damp_after_s:
+            self._set_mode("DAMP", now_s, "inputs stale for longer than damp_after_s")
+            self._send_damping()
+            return
+        if js is None:
+            self._send_damping()
+            return
+        q = np.asarray(js.position_rad)
+        if self.mode == "DAMP" and state_ok:
+            self._stand_from_q = q.copy()
+            self._set_mode("STAND_UP", now_s, "joint states arrived")
+        if self.mode == "TRACK" and not (state_ok and odom_ok):
+            self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
+        base = self._base_in_task()
+        if base is not None and state_ok:
+            self._publish_ee(q, base, js.gripper_width_m)
+        self._take_trajectory(q, base, now_s, odom_ok and state_ok)
+        if self.mode == "TRACK" and self.buffer.end_s < now_s:
+            self._set_mode("STAND", now_s, "the trajectory ended")
+        if self.mode == "TRACK":
+            self._track(js, q, base, now_s)
+        elif self.mode in ("STAND_UP", "STAND"):
+            self._stand(now_s)
+        else:
+            self._send_damping()
+
+    def _base_in_task(self) -> np.ndarray | None:
+        od = self.odom_sub.latest
+        if od is None:
+            return None
+        p, o = od.base_in_task.position_m, od.base_in_task.orientation
+        return se3_np(quat_to_mat_np(np.array([o.w, o.x, o.y, o.z])), np.array([p.x, p.y, p.z]))
+
+    def _take_trajectory(self, q, base, now_s: float, inputs_ok: bool) -> None:
+        with self._lock:
+            msg, self._pending = self._pending, None
+        if msg is None:
+            return
+        self.counts["trajectories"] += 1
+        try:
+            if not inputs_ok or base is None:
+                raise TrajectoryRejected("no fresh joint states and odometry to place it against")
+            wps = msg.waypoints
+            chunk = validate([w.time_ns * 1e-9 for w in wps],
+                             [(w.tcp_in_task.position_m.x, w.tcp_in_task.position_m.y, w.tcp_in_task.position_m.z)
+                              for w in wps],
+                             [(w.tcp_in_task.orientation.w, w.tcp_in_task.orientation.x, w.tcp_in_task.orientation.y,
+                               w.tcp_in_task.orientation.z) for w in wps],
+                             [w.gripper_width_m for w in wps])
+            tcp = self.rt.tcp_in_task(q, base)
+            dist = np.linalg.norm(chunk.pos_m - tcp[:3, 3], axis=-1).max()
+            if dist > self.cfg.max_target_distance_m:
+                raise TrajectoryRejected(f"a target lies {dist:.2f} m from the TCP (limit "
+                                         f"{self.cfg.max_target_distance_m} m)")
+            if self.mode != "TRACK":
+                if self.mode != "STAND":
+                    raise TrajectoryRejected(f"the robot is in {self.mode}, not standing")
+                self.buffer = TrajectoryBuffer(self.cfg.smoothing_s)
+                self.buffer.replace(chunk, now_s)
+                pos, quat, _ = self.buffer.sample([now_s])
+                e_pos = float(np.linalg.norm(pos[0] - tcp[:3, 3]))
+                e_orn = float(quat_angle(quat[0], mat_to_quat_np(tcp[:3, :3])))
+                if e_pos > self.cfg.start_max_error_m or e_orn > self.cfg.start_max_error_rad:
+                    raise TrajectoryRejected(f"it starts {e_pos:.3f} m / {e_orn:.2f} rad from the TCP (start limits "
+                                             f"{self.cfg.start_max_error_m} m / {self.cfg.start_max_error_rad} rad)")
+                self._set_mode("TRACK", now_s, f"trajectory {msg.generation} of {msg.policy_id or 'a policy'}")
+            else:
+                self.buffer.replace(chunk, now_s)
+        except TrajectoryRejected as exc:
+            self.counts["rejected_trajectories"] += 1
+            self.event(f"trajectory refused: {exc}")
+
+    def _track(self, js, q, base, now_s: float) -> None:
+        pos, quat, width = self.buffer.sample(now_s + self.target_times_s)
+        tcp = self.rt.tcp_in_task(q, base)
+        # Clip each target's offset from the TCP per axis (task frame): a far target cannot yank the arm.
+        lim = np.asarray(self.cfg.max_relative_target_m)
+        pos = tcp[:3, 3] + np.clip(pos - tcp[:3, 3], -lim, lim)
+        targets = np.stack([se3_np(quat_to_mat_np(qq), pp) for pp, qq in zip(pos, quat, strict=True)])
+        x = StepInput(q_rad=q, dq_radps=np.asarray(js.velocity_radps),
+                      gyro_radps=np.array([js.imu.angular_velocity_radps.x, js.imu.angular_velocity_radps.y,
+                                           js.imu.angular_velocity_radps.z]),
+                      base_in_task=base, targets_in_task=targets)
+        now_i = int(np.argmin(np.abs(self.target_times_s)))
+        self.last_pos_err_m = float(np.linalg.norm(tcp[:3, 3] - pos[now_i]))
+        try:
+            q_target = self.rt.step(x)
+        except NonFiniteAction as exc:
+            self.counts["non_finite_actions"] += 1
+            self._set_mode("STAND", now_s, str(exc))
+            return
+        self._send(Mode.MODE_POSITION, q_target, self.kp, self.kd, float(width[now_i]))
+
+    def _stand(self, now_s: float) -> None:
+        """PD towards the default pose; STAND_UP interpolates from where the joints were."""
+        default = self.rt.default_q
+        if self.mode == "STAND_UP":
+            a = min(1.0, (now_s - self._mode_since_s) / self.cfg.stand_up_s)
+            target = (1 - a) * self._stand_from_q + a * default
+            if a >= 1.0:
+                self._set_mode("STAND", now_s, "stood up")
+        else:
+            target = default
+        self._send(Mode.MODE_POSITION, np.clip(target, self.rt.q_lo, self.rt.q_hi), self.kp, self.kd, 0.0)
+
+    def _send_damping(self) -> None:
+        n = self.spec.n_joints
+        self._send(Mode.MODE_DAMPING, np.zeros(n), np.zeros(n), np.asarray(self.spec.damping_kd), 0.0)
+
+    def _send(self, mode, q_target, kp, kd, width: float) -> None:
+        if not (np.isfinite(q_target).all() and np.isfinite(kp).all() and np.isfinite(kd).all()):
+            self.counts["non_finite_actions"] += 1  # nothing non-finite leaves; the executor's timeout damps
+            return
+        c = self._cmd
+        c.mode = mode
+        c.position_rad[:] = q_target
+        c.velocity_radps[:] = np.zeros(len(q_target))
+        c.kp[:] = kp
+        c.kd[:] = kd
+        c.gripper_width_m = float(np.clip(width, *self.spec.gripper_width_range_m))
+        self.cmd_pub.publish(c, stamp_ns=now_ns())
+        self.counts["commands"] += 1
+
+    def _publish_ee(self, q, base, width: float) -> None:
+        tcp = self.rt.tcp_in_task(q, base)
+        e = self._ee
+        quat = mat_to_quat_np(tcp[:3, :3])
+        p, o = e.tcp_in_task.position_m, e.tcp_in_task.orientation
+        p.x, p.y, p.z = tcp[:3, 3]
+        o.w, o.x, o.y, o.z = quat
+        e.gripper_width_m = width
+        self.ee_pub.publish(e, stamp_ns=now_ns())
+
+    def metrics(self) -> dict[str, float]:
+        out = {"mode": float(MODES.index(self.mode)), **{k: float(v) for k, v in self.counts.items()}}
+        if np.isfinite(self.last_pos_err_m):  # only once tracking has run (a status carries no NaN)
+            out["pos_err_m"] = self.last_pos_err_m
+        return out

@@ -1,0 +1,126 @@
+"""The WBC service in its own process against the simulator and odometry (real processes, real Zenoh).
+
+The controller here is a real exported controller (metadata + TorchScript) whose network outputs zeros: it holds
+the default pose, so these tests exercise the service's modes, safety checks and bad-input handling without
+depending on a trained network (tracking quality is issue 5's sim-in-the-loop test with the trained one).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+from helpers import REPO_ROOT, child_env, free_port, wait_for
+
+from umi_core import msgs
+from umi_core.bus import Bus, zenoh_config
+from umi_robots import load_spec
+from umi_wbc.controller import controller_metadata
+from umi_wbc.obs import ObsLayout
+
+SPEC = load_spec()
+STAND = 2.0  # WbcService's MODES.index("STAND")
+TRACK = 3.0
+
+COMPOSE = """
+name: wbctest
+robot: {robot}
+network:
+  hosts:
+    local: {{mode: peer, connect: ["tcp/127.0.0.1:{port}"], listen: ["tcp/127.0.0.1:0"]}}
+services:
+  sim: {{host: local, run: "umi_sim.service:SimService", params: {{backend: mujoco, camera_rate_hz: 0}}}}
+  odom: {{host: local, run: "umi_odom.service:OdomService", params: {{source: sim, sim: {{latency_s: 0.01}}}}}}
+  wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {params}}}
+"""
+
+
+def zero_controller(directory) -> None:
+    """An exported controller whose action is always 0 (= the default pose)."""
+    layout = ObsLayout(SPEC.joint_names, SPEC.default_joint_pos_rad)
+    net = torch.nn.Linear(layout.dim, SPEC.n_joints)
+    torch.nn.init.zeros_(net.weight)
+    torch.nn.init.zeros_(net.bias)
+    directory.mkdir()
+    torch.jit.script(net).save(str(directory / "controller.pt"))
+    meta = controller_metadata(layout, SPEC, policy_dt_s=0.02, decimation=4, control_latency_s=0.02,
+                               pose_latency_s=0.01, onnx=False)
+    (directory / "controller.json").write_text(json.dumps(meta))
+
+
+@pytest.fixture
+def stack(tmp_path):
+    zero_controller(tmp_path / "ctrl")
+    port = free_port()
+    robot = f"w{port}"
+    params = json.dumps({"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5})
+    path = tmp_path / "stack.yaml"
+    path.write_text(COMPOSE.format(robot=robot, port=port, params=params))
+    # The test's session is the router the three service processes meet at.
+    bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), robot=robot)
+    procs = [subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), name], cwd=REPO_ROOT,
+                              env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for name in ("sim", "odom", "wbc")]
+    statuses: list[msgs.ServiceStatus] = []
+    bus.subscriber("svc/status", statuses.append, name="wbc")
+    try:
+        yield bus, statuses, procs
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                out, _ = p.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, _ = p.communicate()
+            sys.stderr.write(out or "")
+        bus.close()
+
+
+def latest_metrics(statuses):
+    return statuses[-1].metrics if statuses and statuses[-1].state == msgs.ServiceStatus.STATE_RUNNING else {}
+
+
+def trajectory_at(ee: msgs.EEState, offset_m=(0.0, 0.0, 0.0), seconds: float = 1.5, generation: int = 1):
+    tr = msgs.EETrajectory(policy_id="test", generation=generation)
+    t0 = time.time_ns()
+    for k in range(int(seconds * 10) + 1):
+        w = tr.waypoints.add(time_ns=t0 + k * 100_000_000, gripper_width_m=0.04)
+        w.tcp_in_task.CopyFrom(ee.tcp_in_task)
+        w.tcp_in_task.position_m.x += offset_m[0]
+        w.tcp_in_task.position_m.y += offset_m[1]
+        w.tcp_in_task.position_m.z += offset_m[2]
+    return tr
+
+
+def test_stand_refuse_track_and_survive_garbage(stack):
+    bus, statuses, procs = stack
+    commands: list[msgs.JointCommand] = []
+    ees: list[msgs.EEState] = []
+    bus.subscriber("joints/command", commands.append)
+    bus.subscriber("ee/state", ees.append)
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 90.0, interval_s=0.2, what="wbc standing")
+    wait_for(lambda: ees, 5.0, what="ee/state")
+    pub = bus.publisher("ee/trajectory")
+
+    pub.publish(trajectory_at(ees[-1], offset_m=(0.8, 0.0, 0.0)))  # 0.8 m away: refused, the robot holds
+    wait_for(lambda: latest_metrics(statuses).get("rejected_trajectories", 0) >= 1, 10.0, what="a refusal")
+    assert latest_metrics(statuses)["mode"] == STAND
+
+    bus.session.put(pub.key, b"\xff\x00garbage", encoding=pub.stream.encoding)  # undecodable: dropped, counted
+    pub.publish(trajectory_at(ees[-1], seconds=1.5, generation=2))  # at the TCP: tracking starts
+    wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking")
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 10.0, interval_s=0.1,
+             what="standing again after the trajectory's end")
+    assert all(p.poll() is None for p in procs)
+    rng = np.asarray(SPEC.joint_range_rad)
+    for c in commands:
+        q = np.asarray(c.position_rad)
+        assert np.isfinite(q).all() and (q >= rng[:, 0] - 1e-9).all() and (q <= rng[:, 1] + 1e-9).all()
+    assert {c.mode for c in commands} >= {msgs.JointCommand.MODE_POSITION}
