@@ -124,3 +124,21 @@ def test_stand_refuse_track_and_survive_garbage(stack):
         q = np.asarray(c.position_rad)
         assert np.isfinite(q).all() and (q >= rng[:, 0] - 1e-9).all() and (q <= rng[:, 1] + 1e-9).all()
     assert {c.mode for c in commands} >= {msgs.JointCommand.MODE_POSITION}
+
+
+def test_stale_odometry_stops_tracking_and_stale_joint_states_damp(stack):
+    bus, statuses, procs = stack
+    sim, odom, wbc = procs
+    ees: list[msgs.EEState] = []
+    commands: list[msgs.JointCommand] = []
+    bus.subscriber("ee/state", ees.append)
+    bus.subscriber("joints/command", commands.append)
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND and ees, 90.0, interval_s=0.2, what="standing")
+    bus.publisher("ee/trajectory").publish(trajectory_at(ees[-1], seconds=20.0))
+    wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking")
+    odom.terminate()  # the odometry stops: after odom_timeout_s the robot holds and stands
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 10.0, interval_s=0.1, what="standing")
+    assert latest_metrics(statuses)["stale_odom"] >= 1
+    sim.terminate()  # joint states stop too: after damp_after_s, damping
+    wait_for(lambda: latest_metrics(statuses).get("mode") == 0.0, 10.0, interval_s=0.1, what="damping")
+    assert commands[-1].mode == msgs.JointCommand.MODE_DAMPING and wbc.poll() is None

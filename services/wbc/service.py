@@ -12,8 +12,8 @@ Subscribes ``joints/state``, ``odom/pose``, ``ee/trajectory``; publishes ``joint
 Modes (the status's ``mode`` metric; every change is an event):
 
     DAMP --(joint states arrive)--> STAND_UP --(stand_up_s)--> STAND --(trajectory starting near the TCP)--> TRACK
-    TRACK --(stale odometry, or the trajectory ended)--> STAND (holding the last TCP target is the policy's job
-    only while the odometry is fresh); any mode --(inputs stale longer than damp_after_s)--> DAMP
+    TRACK --(stale odometry or joint states, the trajectory ended, a non-finite action)--> STAND holding the last
+    tracking targets; any mode --(inputs stale longer than damp_after_s)--> DAMP
 
 STAND and STAND_UP are a joint-space PD towards the default pose (the executor runs it at its own rate), so they
 need neither the policy nor the odometry. TRACK runs the exported controller on the shared observation. Safety:
@@ -86,6 +86,7 @@ class WbcService(Service):
         self.mode = "DAMP"
         self._mode_since_s = 0.0
         self._stand_from_q: np.ndarray | None = None
+        self._hold_q: np.ndarray | None = None  # the last tracking targets: STAND after TRACK holds the TCP there
         self._stale_since_s: float | None = None
         self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
                        "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0}
@@ -139,6 +140,7 @@ class WbcService(Service):
             self._stale_since_s = None
         if self._stale_since_s is not None and now_s - self._stale_since_s > cfg.damp_after_s:
             self._set_mode("DAMP", now_s, "inputs stale for longer than damp_after_s")
+            self._hold_q = None
             self._send_damping()
             return
         if js is None:
@@ -228,11 +230,13 @@ class WbcService(Service):
             self.counts["non_finite_actions"] += 1
             self._set_mode("STAND", now_s, str(exc))
             return
+        self._hold_q = q_target
         self._send(Mode.MODE_POSITION, q_target, self.kp, self.kd, float(width[now_i]))
 
     def _stand(self, now_s: float) -> None:
-        """PD towards the default pose; STAND_UP interpolates from where the joints were."""
-        default = self.rt.default_q
+        """PD towards the default pose (STAND_UP interpolates from where the joints were), or, after tracking,
+        holding the last tracking targets: the TCP stays at its last target and the legs stand."""
+        default = self.rt.default_q if self._hold_q is None else self._hold_q
         if self.mode == "STAND_UP":
             a = min(1.0, (now_s - self._mode_since_s) / self.cfg.stand_up_s)
             target = (1 - a) * self._stand_from_q + a * default
@@ -244,7 +248,8 @@ class WbcService(Service):
 
     def _send_damping(self) -> None:
         n = self.spec.n_joints
-        self._send(Mode.MODE_DAMPING, np.zeros(n), np.zeros(n), np.asarray(self.spec.damping_kd), 0.0)
+        # kp = 0 makes the position irrelevant to the executor; it is still a valid one (every command field is).
+        self._send(Mode.MODE_DAMPING, self.rt.default_q, np.zeros(n), np.asarray(self.spec.damping_kd), 0.0)
 
     def _send(self, mode, q_target, kp, kd, width: float) -> None:
         if not (np.isfinite(q_target).all() and np.isfinite(kp).all() and np.isfinite(kd).all()):
