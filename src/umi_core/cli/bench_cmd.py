@@ -67,3 +67,25 @@ def sim(
     for k, v in result.items():
         table.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
     console.print(table)
+
+
+@bench_app.command()
+def wbc(
+    steps: Annotated[int, typer.Option(help="control steps timed")] = 3000,
+    core: Annotated[int, typer.Option(help="CPU core to pin to (-1: no pinning)")] = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """WBC compute per control step on one core: shared observation + forward pass (p50/p99)."""
+    try:
+        from umi_wbc.bench import run_wbc_compute_bench
+    except ImportError as exc:
+        fail(f"the WBC runtime is not installed ({exc}): pip install -e '.[sim,train]'")
+    result = run_wbc_compute_bench(steps, None if core < 0 else core)
+    result["machine"] = platform.node()
+    if as_json:
+        print(json.dumps(result))
+        return
+    table = Table("part", "p50 us", "p99 us", title=f"umi bench wbc ({result['controller']})")
+    for part in ("obs_us", "forward_us", "total_us"):
+        table.add_row(part.removesuffix("_us"), f"{result[part]['p50']:.1f}", f"{result[part]['p99']:.1f}")
+    console.print(table)
