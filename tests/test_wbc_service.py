@@ -20,6 +20,8 @@ from helpers import REPO_ROOT, child_env, free_port, wait_for
 from umi_core import msgs
 from umi_core.bus import Bus, zenoh_config
 from umi_robots import load_spec
+from umi_traj.rotations import quat_angle
+from umi_traj.trajset import TrajectorySet, default_meta
 from umi_wbc.controller import controller_metadata
 from umi_wbc.obs import ObsLayout
 
@@ -37,7 +39,16 @@ services:
   sim: {{host: local, run: "umi_sim.service:SimService", params: {{backend: mujoco, camera_rate_hz: 0}}}}
   odom: {{host: local, run: "umi_odom.service:OdomService", params: {{source: sim, sim: {{latency_s: 0.01}}}}}}
   wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {params}}}
+  policy: {{host: local, run: "umi_policy.replay:ReplayPolicy", params: {policy_params}}}
 """
+
+
+def line_set(path, seconds: float = 2.0) -> None:
+    """One trajectory: 5 cm up in `seconds`, level gripper, at 200 Hz."""
+    t = np.arange(0.0, seconds + 1e-9, 0.005)
+    pos = np.stack((np.zeros_like(t), np.zeros_like(t), 0.05 * t / seconds), axis=-1)
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
+    TrajectorySet.from_trajectories([(t, pos, quat, np.full(len(t), 0.04))], default_meta("line", "test")).save(path)
 
 
 def zero_controller(directory) -> None:
@@ -54,18 +65,21 @@ def zero_controller(directory) -> None:
 
 
 @pytest.fixture
-def stack(tmp_path):
+def stack(request, tmp_path):
+    """sim + odom + wbc (+ the replay policy if the test is marked with_policy)."""
     zero_controller(tmp_path / "ctrl")
     port = free_port()
     robot = f"w{port}"
     params = json.dumps({"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5})
+    line_set(tmp_path / "line.npz")
+    policy_params = json.dumps({"trajectories": str(tmp_path / "line.npz"), "start_after_s": 2.0})
     path = tmp_path / "stack.yaml"
-    path.write_text(COMPOSE.format(robot=robot, port=port, params=params))
+    path.write_text(COMPOSE.format(robot=robot, port=port, params=params, policy_params=policy_params))
     # The test's session is the router the three service processes meet at.
     bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), robot=robot)
     procs = [subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), name], cwd=REPO_ROOT,
                               env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for name in ("sim", "odom", "wbc")]
+             for name in ("sim", "odom", "wbc", "policy")[: 4 if request.node.get_closest_marker("with_policy") else 3]]
     statuses: list[msgs.ServiceStatus] = []
     bus.subscriber("svc/status", statuses.append, name="wbc")
     try:
@@ -142,3 +156,30 @@ def test_stale_odometry_stops_tracking_and_stale_joint_states_damp(stack):
     sim.terminate()  # joint states stop too: after damp_after_s, damping
     wait_for(lambda: latest_metrics(statuses).get("mode") == 0.0, 10.0, interval_s=0.1, what="damping")
     assert commands[-1].mode == msgs.JointCommand.MODE_DAMPING and wbc.poll() is None
+
+
+@pytest.mark.with_policy
+def test_replay_policy_drives_the_wbc_from_the_current_tcp(stack):
+    bus, statuses, procs = stack
+    chunks: list[msgs.EETrajectory] = []
+    ees: list[msgs.EEState] = []
+    bus.subscriber("ee/trajectory", chunks.append)
+    bus.subscriber("ee/state", ees.append)
+    policy_status: list[msgs.ServiceStatus] = []
+    bus.subscriber("svc/status", policy_status.append, name="policy")
+    wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 90.0, interval_s=0.1, what="tracking")
+    ee_at_start = ees[-1].tcp_in_task.position_m
+    first = chunks[0].waypoints[0].tcp_in_task.position_m
+    # The trajectory was placed on the TCP: its first target is where the TCP was (within the robot's sway).
+    assert abs(first.x - ee_at_start.x) < 0.02 and abs(first.z - ee_at_start.z) < 0.02
+    q_first, q_ee = (np.array([o.w, o.x, o.y, o.z]) for o in (chunks[0].waypoints[0].tcp_in_task.orientation,
+                                                              ees[-1].tcp_in_task.orientation))
+    assert quat_angle(q_first, q_ee) < 0.05
+    wait_for(lambda: latest_metrics(policy_status).get("done") == 1.0, 10.0, interval_s=0.1, what="replay done")
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 5.0, interval_s=0.1, what="standing")
+    gens = [c.generation for c in chunks]
+    assert gens == sorted(gens) and len(gens) >= 15  # 10 Hz for 2 s
+    last = chunks[-1].waypoints[-1].tcp_in_task.position_m
+    assert last.z - first.z == pytest.approx(0.05, abs=1e-3)  # the whole 5 cm rise, relative to the start
+    times = [w.time_ns for c in chunks for w in c.waypoints]
+    assert all(np.diff([w.time_ns for w in c.waypoints]).min() > 0 for c in chunks) and times

@@ -1,0 +1,1 @@
+"""umi_policy: manipulation policies that publish ``ee/trajectory`` (replay today; the diffusion server: issue 6)."""

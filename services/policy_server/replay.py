@@ -1,0 +1,112 @@
+"""The trajectory-replay policy (the paper's "oracle"): plays a recorded or generated TCP trajectory relative to
+where the end effector is, chunked and timed exactly as a learned policy server publishes.
+
+Compose entry::
+
+    policy:
+      host: desktop
+      run: umi_policy.replay:ReplayPolicy
+      params: {trajectories: toss.npz, index: 0, chunk_rate_hz: 10, horizon_s: 1.0}
+
+Once ``ee/state`` has arrived and ``start_after_s`` has passed, the trajectory starts from the current TCP: its
+displacements and rotations, both in the task frame, are applied to the TCP's pose then (p(t) = p_tcp + traj_p(t)
+- traj_p(0), q(t) = traj_q(t) traj_q(0)^-1 q_tcp), so "up" in the trajectory stays up (a toss still goes up,
+whatever way the gripper points; no yaw is re-aimed); then every
+1 / chunk_rate_hz it publishes an EETrajectory of the next ``horizon_s`` at ``waypoint_dt_s`` spacing, absolute
+times on this host's clock. After the trajectory's end it stops publishing (``done`` metric = 1); the WBC then
+holds and stands.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field
+
+from umi_core import msgs
+from umi_core.clock import now_ns
+from umi_core.compose import ComposeError
+from umi_core.service import Service, ServiceConfig, Tick
+from umi_traj.rotations import quat_conj, quat_mul
+from umi_traj.trajset import TrajectoryFormatError, TrajectorySet
+
+
+class ReplayPolicy(Service):
+    class Config(ServiceConfig):
+        rate_hz: float = Field(10.0, gt=0.0, le=100.0, description="chunks per second")
+        trajectories: str = Field(description="a trajectory set (.npz, `umi traj generate|import`)")
+        index: int = Field(0, ge=0, description="which trajectory of the set")
+        horizon_s: float = Field(1.0, gt=0.0, description="each chunk covers this much of the future")
+        waypoint_dt_s: float = Field(0.05, gt=0.0)
+        start_after_s: float = Field(1.0, ge=0.0, description="wait after the first ee/state before starting")
+        policy_id: str = "replay"
+
+    cfg: Config
+
+    def setup(self) -> None:
+        cfg = self.cfg
+        try:
+            self.ts = TrajectorySet.load(Path(cfg.trajectories))
+        except (FileNotFoundError, TrajectoryFormatError) as exc:
+            raise ComposeError(f"services.{self.name}.params.trajectories: {exc}") from None
+        if cfg.index >= len(self.ts):
+            raise ComposeError(f"services.{self.name}.params.index: {cfg.index} is out of range, the set holds "
+                               f"{len(self.ts)} trajectories")
+        self.duration_s = float(self.ts.durations_s[cfg.index])
+        self.ee_sub = self.bus.subscriber("ee/state")
+        self.pub = self.bus.publisher("ee/trajectory")
+        self._first_ee_s: float | None = None
+        self._t0_s: float | None = None  # wall time of the trajectory's t = 0
+        self._offset: tuple[np.ndarray, np.ndarray] | None = None  # (position, quaternion) of the rigid offset
+        self.generation = 0
+        self.done = False
+
+    def _place(self, ee: msgs.EEState) -> None:
+        p, o = ee.tcp_in_task.position_m, ee.tcp_in_task.orientation
+        tcp_p, tcp_q = np.array([p.x, p.y, p.z]), np.array([o.w, o.x, o.y, o.z])
+        s0 = self.ts.sample(self.cfg.index, 0.0)
+        # q(t) = traj_q(t) * r with r = traj_q(0)^-1 * q_tcp; p(t) = traj_p(t) + (p_tcp - traj_p(0)).
+        self._offset = (tcp_p - s0.pos_m, quat_mul(quat_conj(s0.quat_wxyz), tcp_q))
+
+    def step(self, tick: Tick) -> None:
+        cfg = self.cfg
+        if self.done:
+            return
+        now = now_ns()
+        now_s = now * 1e-9
+        ee = self.ee_sub.latest
+        if ee is None:
+            return
+        if self._first_ee_s is None:
+            self._first_ee_s = now_s
+        if self._t0_s is None:
+            if now_s - self._first_ee_s < cfg.start_after_s:
+                return
+            self._place(ee)
+            self._t0_s = now_s
+            self.event(f"replaying trajectory {cfg.index} ({self.duration_s:.1f} s) from the current TCP")
+        t_rel = now_s - self._t0_s
+        if t_rel > self.duration_s:
+            self.done = True
+            self.event("trajectory finished")
+            return
+        rel = t_rel + np.arange(0.0, cfg.horizon_s + 1e-9, cfg.waypoint_dt_s)
+        rel = rel[rel <= self.duration_s + cfg.waypoint_dt_s]
+        s = self.ts.sample(cfg.index, rel)
+        off_p, off_q = self._offset
+        pos = s.pos_m + off_p
+        quat = quat_mul(s.quat_wxyz, np.broadcast_to(off_q, s.quat_wxyz.shape))
+        self.generation += 1
+        msg = msgs.EETrajectory(policy_id=cfg.policy_id, generation=self.generation)
+        t0_ns = int(self._t0_s * 1e9)
+        for t, p, q, w in zip(rel, pos, quat, s.gripper_width_m, strict=True):
+            wp = msg.waypoints.add(time_ns=t0_ns + int(round(t * 1e9)), gripper_width_m=float(w))
+            wp.tcp_in_task.position_m.x, wp.tcp_in_task.position_m.y, wp.tcp_in_task.position_m.z = p
+            o = wp.tcp_in_task.orientation
+            o.w, o.x, o.y, o.z = q
+        self.pub.publish(msg, stamp_ns=now)
+
+    def metrics(self) -> dict[str, float]:
+        return {"chunks": float(self.generation), "done": float(self.done),
+                "progress_s": 0.0 if self._t0_s is None else min(now_ns() * 1e-9 - self._t0_s, self.duration_s)}
