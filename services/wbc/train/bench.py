@@ -9,6 +9,7 @@ of both, and their ratio (the issue's target: env >= 50 % of bare).
 
 from __future__ import annotations
 
+import sys
 import time
 
 import torch
@@ -18,6 +19,13 @@ from umi_sim.model import RobotModel
 from umi_traj.packed import PackedTrajectories
 from umi_wbc.train.config import env_config
 from umi_wbc.train.env import WbcEnv
+
+_T0 = time.perf_counter()
+
+
+def _phase(what: str) -> None:
+    """Progress on stderr as it happens: a run cut short by a timeout still says how far it got."""
+    print(f"[{time.perf_counter() - _T0:7.1f} s] {what}", file=sys.stderr, flush=True)
 
 
 def _sync(device: str) -> None:
@@ -38,34 +46,43 @@ def line_trajectories(device: str, count: int = 8, seconds: float = 10.0) -> Pac
                               (lengths - 1).float() * 0.005, 200.0)
 
 
-def run(envs: int, device: str, seconds: float = 5.0) -> dict[str, float]:
-    sim = make_backend("warp", RobotModel(), n_robots=envs, device=device)
+def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True) -> dict[str, float]:
     decimation = 4
-    sim.step(2 * decimation)
-    sim.host_arrays()
-    n_steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        sim.step(decimation * 10)
-        n_steps += decimation * 10
-    sim.host_arrays()
-    bare = envs * n_steps / (time.perf_counter() - t0)
-    del sim
+    out: dict[str, float] = {"envs": envs, "device": device}
+    if bare:
+        _phase(f"bare physics: building {envs} worlds")
+        sim = make_backend("warp", RobotModel(), n_robots=envs, device=device)
+        sim.step(2 * decimation)
+        sim.host_arrays()
+        _phase("bare physics: compiled and warm; timing")
+        n_steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            sim.step(decimation * 10)
+            n_steps += decimation * 10
+        sim.host_arrays()
+        out["bare_physics_steps_per_s"] = envs * n_steps / (time.perf_counter() - t0)
+        _phase(f"bare physics: {out['bare_physics_steps_per_s']:.0f} steps/s")
+        del sim
 
+    _phase("env: building")
     env = WbcEnv(env_config(num_envs=envs), line_trajectories(device), device=device)
     gen = torch.Generator(device=device).manual_seed(0)
-    for _ in range(3):  # warm-up: kernels, the CUDA graph
+    for k in range(3):  # warm-up: kernels, the CUDA graph
         env.step(torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5)
-    _sync(device)
+        _sync(device)
+        _phase(f"env: warm-up step {k + 1} done" + (" (CUDA graph captured)" if env._graph is not None else ""))
     n_policy, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         env.step(torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5)
         n_policy += 1
     _sync(device)
     wall = time.perf_counter() - t0
-    env_physics = envs * n_policy * decimation / wall
-    return {"envs": envs, "device": device, "bare_physics_steps_per_s": bare,
-            "env_physics_steps_per_s": env_physics, "env_policy_steps_per_s": envs * n_policy / wall,
-            "env_over_bare": env_physics / bare}
+    out["env_physics_steps_per_s"] = envs * n_policy * decimation / wall
+    out["env_policy_steps_per_s"] = envs * n_policy / wall
+    if bare:
+        out["env_over_bare"] = out["env_physics_steps_per_s"] / out["bare_physics_steps_per_s"]
+    _phase(f"env: {out['env_physics_steps_per_s']:.0f} physics steps/s")
+    return out
 
 
 if __name__ == "__main__":
@@ -76,5 +93,6 @@ if __name__ == "__main__":
     parser.add_argument("--envs", type=int, default=4096)
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--no-bare", dest="bare", action="store_false", help="skip the bare-physics baseline")
     args = parser.parse_args()
-    print(json.dumps(run(args.envs, args.device, args.seconds)))
+    print(json.dumps(run(args.envs, args.device, args.seconds, args.bare)))
