@@ -70,6 +70,13 @@ def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
     result = train(toss_file, tmp_path / "run", iterations=2, num_envs=2, device="cpu", num_steps_per_env=4)
     assert result["iterations"] == 2
     out = tmp_path / "run"
+    # The checkpoint carries the curriculum; resuming continues the iteration count and the curriculum.
+    saved = torch.load(out / "model_1.pt", weights_only=False)["infos"]["curriculum"]
+    assert saved["sigma_level"] == result["sigma_level"]
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
+    resumed = train(toss_file, tmp_path / "resumed", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
+                    resume=out / "model_1.pt")
+    assert resumed["iterations"] == 3 and resumed["sigma_level"] >= saved["sigma_level"]
     controller = load_controller(out, SPEC)
     assert controller.layout.dim == 132
     action = controller.act(torch.zeros(1, 132))

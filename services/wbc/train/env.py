@@ -396,6 +396,14 @@ class WbcEnv(VecEnv):
         every = max(1, round(every_s / self.dt))
         return ((steps % every == 0) & (steps > 0)).nonzero(as_tuple=False).squeeze(-1)
 
+    def curriculum_state(self) -> dict:
+        """What a checkpoint must carry besides the networks for a resumed run to go on where it stopped."""
+        return {"sigma_level": list(self.sigma_level), "err_ema": self.err_ema.tolist()}
+
+    def set_curriculum_state(self, state: dict) -> None:
+        self.sigma_level = [int(v) for v in state["sigma_level"]]
+        self.err_ema = torch.tensor(state["err_ema"], dtype=torch.float32, device=self.device)
+
     def _step_curriculum(self) -> None:
         cur = self.cfg.curriculum
         for axis, thresholds, sigmas in ((0, cur.pos_thresholds_m, cur.pos_sigmas_m2),

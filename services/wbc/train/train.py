@@ -77,6 +77,16 @@ class _IterationLog:
             self.progress(self.done, self.total, row["pos_err_m"], row["orn_err_rad"])
 
 
+def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
+    """rsl-rl's own checkpoints carry no environment state; the sigma curriculum goes into their ``infos``."""
+    save = runner.save
+
+    def save_with_curriculum(path: str, infos: dict | None = None) -> None:
+        save(path, {**(infos or {}), "curriculum": env.curriculum_state()})
+
+    runner.save = save_with_curriculum
+
+
 def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "ours", iterations: int = 1500,
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
@@ -93,9 +103,12 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         "env": asdict(env.cfg), "ppo": train_cfg}, indent=1, default=str))
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(out_dir), device=device)
     log = _IterationLog(runner, out_dir / "metrics.jsonl", iterations, progress)
+    _save_curriculum_with_checkpoints(runner, env)
     if resume is not None:
-        runner.load(str(resume))
+        infos = runner.load(str(resume))
         runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
+        if infos and "curriculum" in infos:
+            env.set_curriculum_state(infos["curriculum"])
     t0 = time.perf_counter()
     done = 0
     while done < iterations:
