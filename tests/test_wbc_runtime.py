@@ -30,3 +30,33 @@ def test_runtime_observation_equals_the_training_observation(tmp_path):
                       base_in_task=se3_np(quat_to_mat_np(qpos[3:7]), qpos[:3]),
                       targets_in_task=targets[i].double().numpy())
         np.testing.assert_allclose(rt.observation(x)[0].numpy(), clean[i].numpy(), atol=2e-4)
+
+
+def test_the_traced_step_equals_observation_then_policy():
+    from umi_robots import load_spec
+    from umi_wbc.bench import _same_shape_controller
+
+    spec = load_spec()
+    ctrl = _same_shape_controller(spec)
+    rt = WbcRuntime(ctrl, spec)
+    rng = np.random.default_rng(1)
+    base = se3_np(quat_to_mat_np(np.array([0.99, 0.05, -0.03, 0.1]) / np.linalg.norm([0.99, 0.05, -0.03, 0.1])),
+                  np.array([0.1, -0.2, 0.3]))
+    targets = np.stack([se3_np(np.eye(3), np.array([0.5, 0.0, 0.4 + 0.01 * k])) for k in range(8)])
+    for _ in range(3):
+        x = StepInput(np.asarray(spec.default_joint_pos_rad) + rng.normal(0, 0.05, 18), rng.normal(0, 1, 18),
+                      rng.normal(0, 0.2, 3), base, targets)
+        last = rt.last_action.copy()
+        eager = ctrl.act(rt.observation(x))[0].numpy()
+        rt.last_action = last
+        q = rt.step(x)
+        np.testing.assert_allclose(rt.last_action, eager, atol=1e-5)
+        np.testing.assert_allclose(q, np.clip(rt.default_q + 0.25 * eager, rt.q_lo, rt.q_hi), atol=1e-5)
+
+
+def test_compute_bench_reports_the_issue_keys():
+    from umi_wbc.bench import run_wbc_compute_bench
+
+    r = run_wbc_compute_bench(steps=20, core=None)
+    assert r["compute_p99_ms"] > 0 and r["step_us"]["p50"] <= r["step_us"]["p99"]
+    assert r["steps"] == 20 and set(r["step_us"]) == {"p50", "p99"}

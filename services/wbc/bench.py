@@ -1,5 +1,8 @@
 """`umi bench wbc`: the WBC's compute per control step (shared observation + forward pass + clipping), one core.
 
+``step_us`` is what the service runs (WbcRuntime.step: forward kinematics, the builder and the network traced into
+one TorchScript call); ``eager_obs_us`` and ``eager_forward_us`` are the two parts called eagerly, for comparison.
+
 The controller is the committed default when it exists; otherwise an untrained network of the training's
 architecture (rsl-rl MLP 512-256-128, ELU; the weights do not change the time), and the result says so.
 """
@@ -49,17 +52,20 @@ def run_wbc_compute_bench(steps: int = 3000, core: int | None = 0) -> dict:
         x = StepInput(q_rad=np.asarray(spec.default_joint_pos_rad) + rng.normal(0, 0.02, spec.n_joints),
                       dq_radps=rng.normal(0, 0.5, spec.n_joints), gyro_radps=rng.normal(0, 0.1, 3),
                       base_in_task=base, targets_in_task=np.repeat(tcp[None], n_t, axis=0))
+        # The step the service runs (inputs + one traced call of builder and network + clipping) ...
         t0 = time.perf_counter_ns()
-        obs = rt.observation(x)
+        rt.step(x)
         t1 = time.perf_counter_ns()
-        action = ctrl.act(obs)[0].numpy().astype(np.float64)
-        np.clip(rt.default_q + spec.action_scale * action, rt.q_lo, rt.q_hi)
+        # ... and, for the breakdown, the same two parts called eagerly.
+        obs = rt.observation(x)
         t2 = time.perf_counter_ns()
+        ctrl.act(obs)
+        t3 = time.perf_counter_ns()
         if k >= 200:
             i = k - 200
-            obs_us[i], fwd_us[i], total_us[i] = (t1 - t0) / 1e3, (t2 - t1) / 1e3, (t2 - t0) / 1e3
+            total_us[i], obs_us[i], fwd_us[i] = (t1 - t0) / 1e3, (t2 - t1) / 1e3, (t3 - t2) / 1e3
     return {"controller": str(DEFAULT_CONTROLLER_DIR) if trained else "untrained, same architecture",
             "steps": steps, "core": core, "torch_threads": torch.get_num_threads(),
-            "obs_us": _pct(obs_us), "forward_us": _pct(fwd_us), "total_us": _pct(total_us),
+            "eager_obs_us": _pct(obs_us), "eager_forward_us": _pct(fwd_us), "step_us": _pct(total_us),
             "compute_p50_ms": float(np.percentile(total_us, 50)) / 1e3,
             "compute_p99_ms": float(np.percentile(total_us, 99)) / 1e3}

@@ -53,6 +53,29 @@ def mat_to_quat_np(rot: np.ndarray) -> np.ndarray:
     return q
 
 
+class _ObsPolicy(torch.nn.Module):
+    """The shared observation builder followed by the controller, as one module: traced once, a control step is
+    one TorchScript call instead of some forty eager torch calls on batch-one tensors."""
+
+    def __init__(self, layout, policy, default_q: torch.Tensor):
+        super().__init__()
+        self.layout = layout
+        self.policy = policy
+        self.register_buffer("default_q", default_q)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.policy(build_actor_obs(self.layout, *inputs, self.default_q))
+
+
+def _trace(module: _ObsPolicy, layout) -> torch.jit.ScriptModule:
+    n, k = len(layout.joint_names), len(layout.target_times_s)
+    eye = torch.eye(4).unsqueeze(0)
+    example = (torch.zeros(1, n), torch.zeros(1, n), torch.tensor([[1.0, 0.0, 0.0, 0.0]]), torch.zeros(1, 3), eye,
+               eye, eye.unsqueeze(1).repeat(1, k, 1, 1), torch.zeros(1, n))
+    with torch.inference_mode():
+        return torch.jit.freeze(torch.jit.trace(module.eval(), example, check_trace=False))
+
+
 class WbcRuntime:
     def __init__(self, controller: Controller, spec: RobotSpec, model: RobotModel | None = None):
         self.ctrl = controller
@@ -67,6 +90,8 @@ class WbcRuntime:
         self._default_t = torch.tensor(self.default_q, dtype=torch.float32)
         self.last_action = np.zeros(spec.n_joints)
         torch.set_num_threads(1)  # one core: a 132 -> 18 MLP gains nothing from threads and loses to their wake-ups
+        self._graph = _trace(_ObsPolicy(self.layout, controller.policy, self._default_t), self.layout) \
+            if controller.policy is not None else None
 
     def tcp_in_base(self, q_rad: np.ndarray) -> np.ndarray:
         """Forward kinematics of the measured joints with the base at the origin."""
@@ -84,26 +109,27 @@ class WbcRuntime:
         """Forget the last action (the policy starts from the default pose, as every training episode did)."""
         self.last_action[:] = 0.0
 
-    def observation(self, x: StepInput) -> torch.Tensor:
+    def _inputs(self, x: StepInput) -> tuple[torch.Tensor, ...]:
+        """build_actor_obs's per-step arguments (batch of one), after the layout and before the default pose."""
         f = torch.float32
-        base = torch.as_tensor(x.base_in_task, dtype=f).unsqueeze(0)
-        quat = mat_to_quat_np(x.base_in_task[:3, :3])
-        return build_actor_obs(
-            self.layout,
+        return (
             torch.as_tensor(x.q_rad, dtype=f).unsqueeze(0),
             torch.as_tensor(x.dq_radps, dtype=f).unsqueeze(0),
-            torch.as_tensor(quat, dtype=f).unsqueeze(0),
+            torch.as_tensor(mat_to_quat_np(x.base_in_task[:3, :3]), dtype=f).unsqueeze(0),
             torch.as_tensor(x.gyro_radps, dtype=f).unsqueeze(0),
             torch.as_tensor(self.tcp_in_task(x.q_rad, x.base_in_task), dtype=f).unsqueeze(0),
-            base,
+            torch.as_tensor(x.base_in_task, dtype=f).unsqueeze(0),
             torch.as_tensor(x.targets_in_task, dtype=f).unsqueeze(0),
             torch.as_tensor(self.last_action, dtype=f).unsqueeze(0),
-            self._default_t,
         )
+
+    def observation(self, x: StepInput) -> torch.Tensor:
+        return build_actor_obs(self.layout, *self._inputs(x), self._default_t)
 
     def step(self, x: StepInput) -> np.ndarray:
         """Joint position targets (n,), within the joint ranges; raises NonFiniteAction instead of bad output."""
-        action = self.ctrl.act(self.observation(x))[0].numpy().astype(np.float64)
+        with torch.inference_mode():
+            action = self._graph(*self._inputs(x))[0].numpy().astype(np.float64)
         if not np.isfinite(action).all():
             raise NonFiniteAction("the controller returned a non-finite action")
         self.last_action = action

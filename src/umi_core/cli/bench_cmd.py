@@ -86,6 +86,6 @@ def wbc(
         print(json.dumps(result))
         return
     table = Table("part", "p50 us", "p99 us", title=f"umi bench wbc ({result['controller']})")
-    for part in ("obs_us", "forward_us", "total_us"):
+    for part in ("step_us", "eager_obs_us", "eager_forward_us"):
         table.add_row(part.removesuffix("_us"), f"{result[part]['p50']:.1f}", f"{result[part]['p99']:.1f}")
     console.print(table)
