@@ -138,3 +138,22 @@ def test_compose_netem_rule_delays_what_the_service_publishes(tmp_path):
     # The rule names ee/state only: its samples arrive 30 ms late, the service's status does not.
     assert 27.0 <= delayed.latency_p50_ms <= 33.0, delayed
     assert undelayed.latency_p50_ms < 10.0, undelayed
+
+
+def test_trigger_loop_steps_on_the_trigger_and_on_a_missed_one():
+    import threading
+    import time as _time
+
+    from umi_core.service import TriggerLoop
+
+    trigger = threading.Event()
+    loop = TriggerLoop(50.0, trigger)
+    threading.Timer(0.005, trigger.set).start()
+    assert loop.wait() is not None
+    assert loop.overruns == 0  # woken by the trigger, not by the 30 ms timeout
+    t0 = _time.monotonic()
+    assert loop.wait() is not None and _time.monotonic() - t0 >= 0.025  # none came: steps after 1.5 periods
+    assert loop.overruns == 1
+    stop = threading.Event()
+    stop.set()
+    assert loop.wait(stop) is None

@@ -8,6 +8,8 @@ Compose entry::
       params: {controller: default, smoothing_s: 0.1}
 
 Subscribes ``joints/state``, ``odom/pose``, ``ee/trajectory``; publishes ``joints/command`` and ``ee/state``.
+By default it steps on every 4th joint state (200 Hz -> 50 Hz; with none for 1.5 periods it steps anyway, to see
+the staleness), and stamps each command with the joint state's stamp, so a receiver measures the control path.
 
 Modes (the status's ``mode`` metric; every change is an event):
 
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -62,6 +65,10 @@ class WbcService(Service):
         odom_timeout_s: float = 0.2
         damp_after_s: float = 1.0
         policy_id: str = Field("", description="accept trajectories of this policy only ('' = any)")
+        trigger: Literal["joints/state", "clock"] = Field(
+            "joints/state", description="step on every state_decimation-th joint state (fresh state, as in "
+            "training, where the policy acts right after a physics step), or on this process's own clock")
+        state_decimation: int = Field(4, ge=1, description="joint states per control step (200 Hz / 50 Hz)")
 
     cfg: Config
 
@@ -95,11 +102,22 @@ class WbcService(Service):
         self.ee_pub = self.bus.publisher("ee/state")
         self._cmd = msgs.JointCommand(joint_order_crc32=self.spec.joint_order_crc32)
         self._ee = msgs.EEState()
-        self.state_sub = self.bus.subscriber("joints/state")
+        if cfg.trigger == "joints/state":
+            self.trigger = threading.Event()
+            self._states_seen = 0
+            self.state_sub = self.bus.subscriber("joints/state", self._on_state)
+        else:
+            self.state_sub = self.bus.subscriber("joints/state")
+        self._state_stamp_ns = 0  # commands are stamped with the joint state they answer (control-path latency)
         self.odom_sub = self.bus.subscriber("odom/pose")
         self.bus.subscriber("ee/trajectory", self._on_trajectory)
 
     # --- inputs ----------------------------------------------------------------------------------------------
+    def _on_state(self, msg: msgs.JointState) -> None:
+        self._states_seen += 1
+        if self._states_seen % self.cfg.state_decimation == 0:
+            self.trigger.set()
+
     def _on_trajectory(self, msg: msgs.EETrajectory) -> None:
         if self.cfg.policy_id and msg.policy_id != self.cfg.policy_id:
             return
@@ -147,6 +165,7 @@ class WbcService(Service):
             self._send_damping()
             return
         q = np.asarray(js.position_rad)
+        self._state_stamp_ns = js.header.stamp_ns
         if self.mode == "DAMP" and state_ok:
             self._stand_from_q = q.copy()
             self._set_mode("STAND_UP", now_s, "joint states arrived")
@@ -262,7 +281,7 @@ class WbcService(Service):
         c.kp[:] = kp
         c.kd[:] = kd
         c.gripper_width_m = float(np.clip(width, *self.spec.gripper_width_range_m))
-        self.cmd_pub.publish(c, stamp_ns=now_ns())
+        self.cmd_pub.publish(c, stamp_ns=self._state_stamp_ns or now_ns())
         self.counts["commands"] += 1
 
     def _publish_ee(self, q, base, width: float) -> None:

@@ -116,6 +116,51 @@ class RateLoop:
         return rate, float(np.percentile(lateness_ms, 50)), float(np.percentile(lateness_ms, 99))
 
 
+class TriggerLoop:
+    """Steps when an input arrives (``Service.trigger`` set by a subscription callback) instead of on a clock, with
+    rate_hz as the expected rate: with no trigger for 1.5 periods it steps anyway (an overrun), so the service
+    still notices stale inputs. Same interface as RateLoop; its jitter is |period - 1 / rate_hz|."""
+
+    def __init__(self, rate_hz: float, trigger: threading.Event, window: int = 1024):
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        self.rate_hz = rate_hz
+        self.period_s = 1.0 / rate_hz
+        self.trigger = trigger
+        self.overruns = 0
+        self._index = 0
+        self._last: float | None = None
+        self._jitter = np.zeros(window)
+        self._ticks = np.zeros(window)
+        self._n = 0
+
+    def wait(self, stop: threading.Event | None = None) -> Tick | None:
+        fired = self.trigger.wait(1.5 * self.period_s)
+        self.trigger.clear()
+        if stop is not None and stop.is_set():
+            return None
+        now = time.monotonic()
+        if not fired:
+            self.overruns += 1
+        i = self._n % len(self._ticks)
+        self._ticks[i] = now
+        self._jitter[i] = abs(now - self._last - self.period_s) if self._last is not None else 0.0
+        self._last = now
+        self._n += 1
+        tick = Tick(self._index, now, now, 0.0)
+        self._index += 1
+        return tick
+
+    def stats(self) -> tuple[float, float, float]:
+        """(measured rate Hz over the last second, period jitter p50 ms, p99 ms)."""
+        n = min(self._n, len(self._ticks))
+        if n == 0:
+            return 0.0, 0.0, 0.0
+        rate = float(np.count_nonzero(self._ticks[:n] > time.monotonic() - 1.0))
+        jitter_ms = self._jitter[:n] * 1e3
+        return rate, float(np.percentile(jitter_ms, 50)), float(np.percentile(jitter_ms, 99))
+
+
 class Service:
     """Subclass this; see the module doc."""
 
@@ -130,7 +175,9 @@ class Service:
         self.state = State.STATE_STARTING
         self.last_event = ""
         self._events = RateLimitedLog(self.log, interval_s=10.0)
-        self.loop: RateLoop | None = None
+        self.loop: RateLoop | TriggerLoop | None = None
+        # Set in setup() (and .set() from a subscription callback) to step on an input's arrival, not a clock.
+        self.trigger: threading.Event | None = None
         self.setup_done = False  # set when setup() has returned; the status reporter asks for metrics() only then
 
     # --- hooks -------------------------------------------------------------------------------------------------
@@ -164,7 +211,8 @@ class Service:
             self.setup_done = True
             self.state = State.STATE_RUNNING
             if self.cfg.rate_hz:
-                self.loop = RateLoop(self.cfg.rate_hz)
+                self.loop = (RateLoop(self.cfg.rate_hz) if self.trigger is None
+                             else TriggerLoop(self.cfg.rate_hz, self.trigger))
                 while not self.stop_event.is_set():
                     tick = self.loop.wait(self.stop_event)
                     if tick is None:
