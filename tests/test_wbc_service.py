@@ -7,40 +7,22 @@ depending on a trained network (tracking quality is issue 5's sim-in-the-loop te
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
-import torch
-from helpers import REPO_ROOT, child_env, free_port, wait_for
+from helpers import wait_for
 
 from umi_core import msgs
-from umi_core.bus import Bus, zenoh_config
 from umi_robots import load_spec
 from umi_traj.rotations import quat_angle
 from umi_traj.trajset import TrajectorySet, default_meta
-from umi_wbc.controller import controller_metadata
-from umi_wbc.obs import ObsLayout
+from umi_wbc.stack import WbcStack, zero_controller
 
 SPEC = load_spec()
 STAND = 2.0  # WbcService's MODES.index("STAND")
 TRACK = 3.0
-
-COMPOSE = """
-name: wbctest
-robot: {robot}
-network:
-  hosts:
-    local: {{mode: peer, connect: ["tcp/127.0.0.1:{port}"], listen: ["tcp/127.0.0.1:0"]}}
-services:
-  sim: {{host: local, run: "umi_sim.service:SimService", params: {{backend: mujoco, camera_rate_hz: 0}}}}
-  odom: {{host: local, run: "umi_odom.service:OdomService", params: {{source: sim, sim: {{latency_s: 0.01}}}}}}
-  wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {params}}}
-  policy: {{host: local, run: "umi_policy.replay:ReplayPolicy", params: {policy_params}}}
-"""
 
 
 def line_set(path, seconds: float = 2.0) -> None:
@@ -51,50 +33,19 @@ def line_set(path, seconds: float = 2.0) -> None:
     TrajectorySet.from_trajectories([(t, pos, quat, np.full(len(t), 0.04))], default_meta("line", "test")).save(path)
 
 
-def zero_controller(directory) -> None:
-    """An exported controller whose action is always 0 (= the default pose)."""
-    layout = ObsLayout(SPEC.joint_names, SPEC.default_joint_pos_rad)
-    net = torch.nn.Linear(layout.dim, SPEC.n_joints)
-    torch.nn.init.zeros_(net.weight)
-    torch.nn.init.zeros_(net.bias)
-    directory.mkdir()
-    torch.jit.script(net).save(str(directory / "controller.pt"))
-    meta = controller_metadata(layout, SPEC, policy_dt_s=0.02, decimation=4, control_latency_s=0.02,
-                               pose_latency_s=0.01, onnx=False)
-    (directory / "controller.json").write_text(json.dumps(meta))
-
-
 @pytest.fixture
 def stack(request, tmp_path):
     """sim + odom + wbc (+ the replay policy if the test is marked with_policy)."""
-    zero_controller(tmp_path / "ctrl")
-    port = free_port()
-    robot = f"w{port}"
-    params = json.dumps({"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5})
-    line_set(tmp_path / "line.npz")
-    policy_params = json.dumps({"trajectories": str(tmp_path / "line.npz"), "start_after_s": 2.0})
-    path = tmp_path / "stack.yaml"
-    path.write_text(COMPOSE.format(robot=robot, port=port, params=params, policy_params=policy_params))
-    # The test's session is the router the three service processes meet at.
-    bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), robot=robot)
-    procs = [subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), name], cwd=REPO_ROOT,
-                              env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for name in ("sim", "odom", "wbc", "policy")[: 4 if request.node.get_closest_marker("with_policy") else 3]]
-    statuses: list[msgs.ServiceStatus] = []
-    bus.subscriber("svc/status", statuses.append, name="wbc")
-    try:
-        yield bus, statuses, procs
-    finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                out, _ = p.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                out, _ = p.communicate()
-            sys.stderr.write(out or "")
-        bus.close()
+    zero_controller(tmp_path / "ctrl", SPEC)
+    policy = None
+    if request.node.get_closest_marker("with_policy"):
+        line_set(tmp_path / "line.npz")
+        policy = {"trajectories": str(tmp_path / "line.npz"), "start_after_s": 2.0}
+    s = WbcStack(tmp_path, {"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5}, policy)
+    with s:
+        yield s.bus, s.statuses["wbc"], list(s.procs.values())
+    for log in s.logs.values():
+        sys.stderr.write(log)  # pytest shows the children's logs for a failed test
 
 
 def latest_metrics(statuses):
@@ -183,3 +134,11 @@ def test_replay_policy_drives_the_wbc_from_the_current_tcp(stack):
     assert last.z - first.z == pytest.approx(0.05, abs=1e-3)  # the whole 5 cm rise, relative to the start
     times = [w.time_ns for c in chunks for w in c.waypoints]
     assert all(np.diff([w.time_ns for w in c.waypoints]).min() > 0 for c in chunks) and times
+
+
+def test_stack_bench_measures_the_control_path_while_tracking():
+    from umi_wbc.bench import run_wbc_stack_bench
+
+    r = run_wbc_stack_bench(2.0)
+    assert r["tracking_throughout"] and r["commands"] >= 40  # 50 Hz for 2 s, on a busy machine
+    assert 0 < r["control_path_p50_ms"] <= r["control_path_p99_ms"] and r["loop_rate_hz"] > 0

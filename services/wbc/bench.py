@@ -38,8 +38,18 @@ def _pct(a_us: np.ndarray) -> dict[str, float]:
 
 def run_wbc_compute_bench(steps: int = 3000, core: int | None = 0) -> dict:
     spec = load_spec()
-    if core is not None and hasattr(os, "sched_setaffinity"):
+    pinned = core is not None and hasattr(os, "sched_setaffinity")
+    if pinned:
+        cores = os.sched_getaffinity(0)
         os.sched_setaffinity(0, {core})
+    try:
+        return _time_steps(spec, steps, core)
+    finally:
+        if pinned:
+            os.sched_setaffinity(0, cores)  # child processes (the stack part) inherit affinity
+
+
+def _time_steps(spec, steps: int, core: int | None) -> dict:
     trained = (DEFAULT_CONTROLLER_DIR / "controller.json").exists()
     ctrl = load_controller(DEFAULT_CONTROLLER_DIR, spec) if trained else _same_shape_controller(spec)
     rt = WbcRuntime(ctrl, spec)
@@ -69,3 +79,61 @@ def run_wbc_compute_bench(steps: int = 3000, core: int | None = 0) -> dict:
             "eager_obs_us": _pct(obs_us), "eager_forward_us": _pct(fwd_us), "step_us": _pct(total_us),
             "compute_p50_ms": float(np.percentile(total_us, 50)) / 1e3,
             "compute_p99_ms": float(np.percentile(total_us, 99)) / 1e3}
+
+
+def run_wbc_stack_bench(seconds: float = 10.0) -> dict:
+    """sim + odom + wbc processes on loopback, the WBC tracking a held target: the control path (a joint state
+    published -> the command that answers it received, same host clock) and the WBC's period jitter (its status).
+    The controller: the committed default, else the training architecture with a zero last layer."""
+    import tempfile
+    from pathlib import Path
+
+    from umi_core import msgs
+    from umi_core.clock import now_ns
+    from umi_wbc.stack import WbcStack, zero_controller
+
+    with tempfile.TemporaryDirectory() as tmp:
+        trained = (DEFAULT_CONTROLLER_DIR / "controller.json").exists()
+        ctrl = DEFAULT_CONTROLLER_DIR if trained else zero_controller(Path(tmp) / "ctrl")
+        with WbcStack(Path(tmp), {"controller": str(ctrl), "stand_up_s": 0.5}) as s:
+            sent: dict[int, int] = {}
+            path_ms: list[float] = []
+            ees: list[msgs.EEState] = []
+            s.bus.subscriber("joints/state", lambda m: sent.__setitem__(m.header.stamp_ns, m.header.sent_ns))
+            s.bus.subscriber("ee/state", ees.append)
+
+            def on_command(m: msgs.JointCommand) -> None:
+                received = now_ns()
+                t = sent.get(m.header.stamp_ns)
+                if t is not None and m.mode == msgs.JointCommand.MODE_POSITION:
+                    path_ms.append((received - t) / 1e6)
+
+            s.bus.subscriber("joints/command", on_command)
+            _wait(lambda: s.metrics().get("mode") == 2.0 and ees, 120.0, "the WBC standing")
+            hold = msgs.EETrajectory(policy_id="bench", generation=1)
+            t0 = now_ns()
+            for k in range(int(seconds + 5) + 1):
+                w = hold.waypoints.add(time_ns=t0 + k * 1_000_000_000)
+                w.tcp_in_task.CopyFrom(ees[-1].tcp_in_task)
+            s.bus.publisher("ee/trajectory").publish(hold)
+            _wait(lambda: s.metrics().get("mode") == 3.0, 10.0, "the WBC tracking")
+            path_ms.clear()
+            time.sleep(seconds)
+            status = s.statuses["wbc"][-1]
+            tracked = s.metrics().get("mode") == 3.0
+    if not path_ms:
+        raise RuntimeError("no command answering a joint state was received")
+    a = np.asarray(path_ms)
+    return {"controller": str(DEFAULT_CONTROLLER_DIR) if trained else "zero last layer, training architecture",
+            "seconds": seconds, "commands": len(a), "tracking_throughout": tracked,
+            "control_path_p50_ms": float(np.percentile(a, 50)), "control_path_p99_ms": float(np.percentile(a, 99)),
+            "loop_rate_hz": status.loop_rate_hz, "jitter_p50_ms": status.period_jitter_p50_ms,
+            "jitter_p99_ms": status.period_jitter_p99_ms}
+
+
+def _wait(predicate, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(0.05)

@@ -71,21 +71,36 @@ def sim(
 
 @bench_app.command()
 def wbc(
-    steps: Annotated[int, typer.Option(help="control steps timed")] = 3000,
-    core: Annotated[int, typer.Option(help="CPU core to pin to (-1: no pinning)")] = 0,
+    steps: Annotated[int, typer.Option(help="control steps timed for the compute part")] = 3000,
+    core: Annotated[int, typer.Option(help="CPU core to pin the compute part to (-1: no pinning)")] = 0,
+    stack_seconds: Annotated[float, typer.Option(help="seconds of the running stack (0: compute only)")] = 10.0,
     as_json: JsonOpt = False,
 ) -> None:
-    """WBC compute per control step on one core: shared observation + forward pass (p50/p99)."""
+    """WBC compute per step on one core (p50/p99); in a running sim + odom + wbc stack, the control path (joint
+    state sent -> its command received) and the 50 Hz period jitter."""
     try:
-        from umi_wbc.bench import run_wbc_compute_bench
+        from umi_wbc.bench import run_wbc_compute_bench, run_wbc_stack_bench
     except ImportError as exc:
         fail(f"the WBC runtime is not installed ({exc}): pip install -e '.[sim,train]'")
-    result = run_wbc_compute_bench(steps, None if core < 0 else core)
+    with console.status("timing the control step"):
+        result = run_wbc_compute_bench(steps, None if core < 0 else core)
+    if stack_seconds > 0:
+        with console.status(f"running sim + odom + wbc for {stack_seconds:g} s"):
+            try:
+                result["stack"] = run_wbc_stack_bench(stack_seconds)
+            except RuntimeError as exc:
+                fail(f"the stack part failed: {exc}")
+        for key in ("control_path_p99_ms", "jitter_p99_ms"):
+            result[key] = result["stack"][key]
     result["machine"] = platform.node()
     if as_json:
         print(json.dumps(result))
         return
-    table = Table("part", "p50 us", "p99 us", title=f"umi bench wbc ({result['controller']})")
+    table = Table("measure", "p50", "p99", title=f"umi bench wbc ({result['controller']})")
     for part in ("step_us", "eager_obs_us", "eager_forward_us"):
-        table.add_row(part.removesuffix("_us"), f"{result[part]['p50']:.1f}", f"{result[part]['p99']:.1f}")
+        table.add_row(f"{part.removesuffix('_us')} (us)", f"{result[part]['p50']:.1f}", f"{result[part]['p99']:.1f}")
+    if "stack" in result:
+        st = result["stack"]
+        table.add_row("control path (ms)", f"{st['control_path_p50_ms']:.2f}", f"{st['control_path_p99_ms']:.2f}")
+        table.add_row("period jitter (ms)", f"{st['jitter_p50_ms']:.2f}", f"{st['jitter_p99_ms']:.2f}")
     console.print(table)

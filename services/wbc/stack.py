@@ -1,0 +1,97 @@
+"""sim + odom + wbc (+ a policy) as separate processes on loopback, for benchmarks and tests.
+
+The caller's own Zenoh session is the router the service processes meet at. ``zero_controller`` writes an
+exported controller (real format: metadata + TorchScript) whose network outputs zeros, i.e. it holds the default
+pose: the service's modes, safety and timing can be exercised before a controller is trained.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from umi_core import msgs
+from umi_core.bench import free_port
+from umi_core.bus import Bus, zenoh_config
+from umi_robots import RobotSpec, load_spec
+from umi_wbc.controller import controller_metadata
+from umi_wbc.obs import ObsLayout
+
+COMPOSE = """
+name: wbcstack
+robot: {robot}
+network:
+  hosts:
+    local: {{mode: peer, connect: ["tcp/127.0.0.1:{port}"], listen: ["tcp/127.0.0.1:0"]}}
+services:
+  sim: {{host: local, run: "umi_sim.service:SimService", params: {{backend: mujoco, camera_rate_hz: 0}}}}
+  odom: {{host: local, run: "umi_odom.service:OdomService", params: {{source: sim, sim: {{latency_s: 0.01}}}}}}
+  wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {wbc}}}
+  policy: {{host: local, run: "umi_policy.replay:ReplayPolicy", params: {policy}}}
+"""
+
+
+def zero_controller(directory: Path, spec: RobotSpec | None = None, hidden: tuple[int, ...] = (512, 256, 128)) -> Path:
+    """The training's actor architecture (ELU MLP) with a zero last layer: it costs what a trained one costs and
+    always answers 0 (the default pose)."""
+    spec = spec or load_spec()
+    layout = ObsLayout(spec.joint_names, spec.default_joint_pos_rad)
+    dims = [layout.dim, *hidden, spec.n_joints]
+    layers: list[torch.nn.Module] = []
+    for a, b in zip(dims[:-1], dims[1:], strict=True):
+        layers += [torch.nn.Linear(a, b), torch.nn.ELU()]
+    net = torch.nn.Sequential(*layers[:-1]).eval()
+    torch.nn.init.zeros_(net[-1].weight)
+    torch.nn.init.zeros_(net[-1].bias)
+    directory.mkdir(parents=True, exist_ok=True)
+    torch.jit.script(net).save(str(directory / "controller.pt"))
+    meta = controller_metadata(layout, spec, policy_dt_s=0.02, decimation=4, control_latency_s=0.02,
+                               pose_latency_s=0.01, onnx=False, note="zero last layer: holds the default pose")
+    (directory / "controller.json").write_text(json.dumps(meta))
+    return directory
+
+
+class WbcStack:
+    """``with WbcStack(dir, wbc_params, policy_params) as s:`` s.bus, s.procs (name -> Popen), s.statuses."""
+
+    def __init__(self, work_dir: Path, wbc_params: dict, policy_params: dict | None = None):
+        self.port = free_port()
+        self.robot = f"w{self.port}"
+        self.path = Path(work_dir) / f"stack-{self.port}.yaml"
+        self.path.write_text(COMPOSE.format(robot=self.robot, port=self.port, wbc=json.dumps(wbc_params),
+                                            policy=json.dumps(policy_params or {})))
+        self.names = ["sim", "odom", "wbc"] + (["policy"] if policy_params is not None else [])
+        self.statuses: dict[str, list[msgs.ServiceStatus]] = {n: [] for n in self.names}
+        self.logs: dict[str, str] = {}
+
+    def __enter__(self) -> WbcStack:
+        self.bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{self.port}"]), robot=self.robot)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("UMI_")} | {"PYTHONUNBUFFERED": "1"}
+        self.procs = {n: subprocess.Popen([sys.executable, "-m", "umi_core.run", str(self.path), n], env=env,
+                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                      for n in self.names}
+        for n in self.names:
+            self.bus.subscriber("svc/status", self.statuses[n].append, name=n)
+        return self
+
+    def metrics(self, name: str = "wbc") -> dict[str, float]:
+        st = self.statuses[name]
+        return dict(st[-1].metrics) if st and st[-1].state == msgs.ServiceStatus.STATE_RUNNING else {}
+
+    def __exit__(self, *exc) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.terminate()
+        for n, p in self.procs.items():
+            try:
+                out, _ = p.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, _ = p.communicate()
+            self.logs[n] = out or ""
+        self.bus.close()
