@@ -7,8 +7,9 @@ import torch
 
 from umi_sim.model import RobotModel
 from umi_traj.generators import generate
+from umi_traj.rotations import quat_to_matrix
 from umi_wbc.controller import Controller
-from umi_wbc.runtime import StepInput, WbcRuntime, quat_to_mat_np, se3_np
+from umi_wbc.runtime import StepInput, WbcRuntime, se3_np
 from umi_wbc.train.train import make_env
 
 
@@ -27,7 +28,7 @@ def test_runtime_observation_equals_the_training_observation(tmp_path):
         qpos, qvel = env.qpos[i].double().numpy(), env.qvel[i].double().numpy()
         rt.last_action = env.action[i].double().numpy()
         x = StepInput(q_rad=qpos[7:], dq_radps=qvel[6:], gyro_radps=qvel[3:6],
-                      base_in_task=se3_np(quat_to_mat_np(qpos[3:7]), qpos[:3]),
+                      base_in_task=se3_np(quat_to_matrix(qpos[3:7]), qpos[:3]),
                       targets_in_task=targets[i].double().numpy())
         np.testing.assert_allclose(rt.observation(x)[0].numpy(), clean[i].numpy(), atol=2e-4)
 
@@ -40,7 +41,7 @@ def test_the_traced_step_equals_observation_then_policy():
     ctrl = _same_shape_controller(spec)
     rt = WbcRuntime(ctrl, spec)
     rng = np.random.default_rng(1)
-    base = se3_np(quat_to_mat_np(np.array([0.99, 0.05, -0.03, 0.1]) / np.linalg.norm([0.99, 0.05, -0.03, 0.1])),
+    base = se3_np(quat_to_matrix(np.array([0.99, 0.05, -0.03, 0.1]) / np.linalg.norm([0.99, 0.05, -0.03, 0.1])),
                   np.array([0.1, -0.2, 0.3]))
     targets = np.stack([se3_np(np.eye(3), np.array([0.5, 0.0, 0.4 + 0.01 * k])) for k in range(8)])
     for _ in range(3):

@@ -19,17 +19,14 @@ from umi_robots import load_spec
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, Controller, load_controller
 from umi_wbc.obs import ObsLayout
 from umi_wbc.runtime import StepInput, WbcRuntime, se3_np
-from umi_wbc.train.config import ppo_config
 
 
 def _same_shape_controller(spec) -> Controller:
+    from umi_wbc.stack import actor_mlp
+
     layout = ObsLayout(spec.joint_names, spec.default_joint_pos_rad)
-    dims = [layout.dim, *ppo_config()["actor"]["hidden_dims"], spec.n_joints]
-    layers: list[torch.nn.Module] = []
-    for a, b in zip(dims[:-1], dims[1:], strict=True):
-        layers += [torch.nn.Linear(a, b), torch.nn.ELU()]
-    net = torch.jit.script(torch.nn.Sequential(*layers[:-1]).eval())
-    return Controller(net, layout, {})
+    net = actor_mlp(layout.dim, spec.n_joints)
+    return Controller(torch.jit.script(net), layout, {})
 
 
 def _pct(a_us: np.ndarray) -> dict[str, float]:

@@ -32,19 +32,17 @@ class StepInput:
     gyro_radps: np.ndarray  # (3,) base frame
     base_in_task: np.ndarray  # (4, 4)
     targets_in_task: np.ndarray  # (N, 4, 4) at the controller's target times from now
+    tcp_in_task: np.ndarray | None = None  # (4, 4) if the caller already has it (else forward kinematics here)
 
 
 def se3_np(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = rot
-    t[:3, 3] = pos
+    """(..., 3, 3) rotations and (..., 3) positions -> (..., 4, 4) transforms."""
+    rot, pos = np.asarray(rot), np.asarray(pos)
+    t = np.zeros((*rot.shape[:-2], 4, 4))
+    t[..., :3, :3] = rot
+    t[..., :3, 3] = pos
+    t[..., 3, 3] = 1.0
     return t
-
-
-def quat_to_mat_np(q_wxyz: np.ndarray) -> np.ndarray:
-    m = np.empty(9)
-    mujoco.mju_quat2Mat(m, np.asarray(q_wxyz, dtype=np.float64))
-    return m.reshape(3, 3)
 
 
 def mat_to_quat_np(rot: np.ndarray) -> np.ndarray:
@@ -117,7 +115,8 @@ class WbcRuntime:
             torch.as_tensor(x.dq_radps, dtype=f).unsqueeze(0),
             torch.as_tensor(mat_to_quat_np(x.base_in_task[:3, :3]), dtype=f).unsqueeze(0),
             torch.as_tensor(x.gyro_radps, dtype=f).unsqueeze(0),
-            torch.as_tensor(self.tcp_in_task(x.q_rad, x.base_in_task), dtype=f).unsqueeze(0),
+            torch.as_tensor(x.tcp_in_task if x.tcp_in_task is not None else self.tcp_in_task(x.q_rad, x.base_in_task),
+                            dtype=f).unsqueeze(0),
             torch.as_tensor(x.base_in_task, dtype=f).unsqueeze(0),
             torch.as_tensor(x.targets_in_task, dtype=f).unsqueeze(0),
             torch.as_tensor(self.last_action, dtype=f).unsqueeze(0),

@@ -39,10 +39,10 @@ from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
 from umi_robots import load_spec
-from umi_traj.rotations import quat_angle
+from umi_traj.rotations import quat_angle, quat_to_matrix
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, load_controller
 from umi_wbc.obs import LayoutMismatch
-from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, quat_to_mat_np, se3_np
+from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, se3_np
 from umi_wbc.trajectory_buffer import TrajectoryBuffer, TrajectoryRejected, validate
 
 MODES = ("DAMP", "STAND_UP", "STAND", "TRACK")
@@ -172,13 +172,14 @@ class WbcService(Service):
         if self.mode == "TRACK" and not (state_ok and odom_ok):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
         base = self._base_in_task()
-        if base is not None and state_ok:
-            self._publish_ee(q, base, js.gripper_width_m)
-        self._take_trajectory(q, base, now_s, odom_ok and state_ok)
+        tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
+        if tcp is not None and state_ok:
+            self._publish_ee(tcp, js.gripper_width_m)
+        self._take_trajectory(tcp, now_s, odom_ok and state_ok)
         if self.mode == "TRACK" and self.buffer.end_s < now_s:
             self._set_mode("STAND", now_s, "the trajectory ended")
         if self.mode == "TRACK":
-            self._track(js, q, base, now_s)
+            self._track(js, q, base, tcp, now_s)
         elif self.mode in ("STAND_UP", "STAND"):
             self._stand(now_s)
         else:
@@ -189,16 +190,16 @@ class WbcService(Service):
         if od is None:
             return None
         p, o = od.base_in_task.position_m, od.base_in_task.orientation
-        return se3_np(quat_to_mat_np(np.array([o.w, o.x, o.y, o.z])), np.array([p.x, p.y, p.z]))
+        return se3_np(quat_to_matrix(np.array([o.w, o.x, o.y, o.z])), np.array([p.x, p.y, p.z]))
 
-    def _take_trajectory(self, q, base, now_s: float, inputs_ok: bool) -> None:
+    def _take_trajectory(self, tcp, now_s: float, inputs_ok: bool) -> None:
         with self._lock:
             msg, self._pending = self._pending, None
         if msg is None:
             return
         self.counts["trajectories"] += 1
         try:
-            if not inputs_ok or base is None:
+            if not inputs_ok or tcp is None:
                 raise TrajectoryRejected("no fresh joint states and odometry to place it against")
             wps = msg.waypoints
             chunk = validate([w.time_ns * 1e-9 for w in wps],
@@ -207,7 +208,6 @@ class WbcService(Service):
                              [(w.tcp_in_task.orientation.w, w.tcp_in_task.orientation.x, w.tcp_in_task.orientation.y,
                                w.tcp_in_task.orientation.z) for w in wps],
                              [w.gripper_width_m for w in wps])
-            tcp = self.rt.tcp_in_task(q, base)
             dist = np.linalg.norm(chunk.pos_m - tcp[:3, 3], axis=-1).max()
             if dist > self.cfg.max_target_distance_m:
                 raise TrajectoryRejected(f"a target lies {dist:.2f} m from the TCP (limit "
@@ -230,17 +230,16 @@ class WbcService(Service):
             self.counts["rejected_trajectories"] += 1
             self.event(f"trajectory refused: {exc}")
 
-    def _track(self, js, q, base, now_s: float) -> None:
+    def _track(self, js, q, base, tcp, now_s: float) -> None:
         pos, quat, width = self.buffer.sample(now_s + self.target_times_s)
-        tcp = self.rt.tcp_in_task(q, base)
         # Clip each target's offset from the TCP per axis (task frame): a far target cannot yank the arm.
         lim = np.asarray(self.cfg.max_relative_target_m)
         pos = tcp[:3, 3] + np.clip(pos - tcp[:3, 3], -lim, lim)
-        targets = np.stack([se3_np(quat_to_mat_np(qq), pp) for pp, qq in zip(pos, quat, strict=True)])
+        targets = se3_np(quat_to_matrix(quat), pos)
         x = StepInput(q_rad=q, dq_radps=np.asarray(js.velocity_radps),
                       gyro_radps=np.array([js.imu.angular_velocity_radps.x, js.imu.angular_velocity_radps.y,
                                            js.imu.angular_velocity_radps.z]),
-                      base_in_task=base, targets_in_task=targets)
+                      base_in_task=base, targets_in_task=targets, tcp_in_task=tcp)
         now_i = int(np.argmin(np.abs(self.target_times_s)))
         self.last_pos_err_m = float(np.linalg.norm(tcp[:3, 3] - pos[now_i]))
         try:
@@ -284,8 +283,7 @@ class WbcService(Service):
         self.cmd_pub.publish(c, stamp_ns=self._state_stamp_ns or now_ns())
         self.counts["commands"] += 1
 
-    def _publish_ee(self, q, base, width: float) -> None:
-        tcp = self.rt.tcp_in_task(q, base)
+    def _publish_ee(self, tcp: np.ndarray, width: float) -> None:
         e = self._ee
         quat = mat_to_quat_np(tcp[:3, :3])
         p, o = e.tcp_in_task.position_m, e.tcp_in_task.orientation

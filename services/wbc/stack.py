@@ -21,6 +21,7 @@ from umi_core.bus import Bus, zenoh_config
 from umi_robots import RobotSpec, load_spec
 from umi_wbc.controller import controller_metadata
 from umi_wbc.obs import ObsLayout
+from umi_wbc.train.config import ppo_config
 
 COMPOSE = """
 name: wbcstack
@@ -36,16 +37,21 @@ services:
 """
 
 
-def zero_controller(directory: Path, spec: RobotSpec | None = None, hidden: tuple[int, ...] = (512, 256, 128)) -> Path:
+def actor_mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...] | None = None) -> torch.nn.Sequential:
+    """An untrained network shaped like rsl-rl's actor (ELU MLP, linear output; hidden sizes: the training's)."""
+    dims = [in_dim, *(hidden or ppo_config()["actor"]["hidden_dims"]), out_dim]
+    layers: list[torch.nn.Module] = []
+    for a, b in zip(dims[:-1], dims[1:], strict=True):
+        layers += [torch.nn.Linear(a, b), torch.nn.ELU()]
+    return torch.nn.Sequential(*layers[:-1]).eval()
+
+
+def zero_controller(directory: Path, spec: RobotSpec | None = None, hidden: tuple[int, ...] | None = None) -> Path:
     """The training's actor architecture (ELU MLP) with a zero last layer: it costs what a trained one costs and
     always answers 0 (the default pose)."""
     spec = spec or load_spec()
     layout = ObsLayout(spec.joint_names, spec.default_joint_pos_rad)
-    dims = [layout.dim, *hidden, spec.n_joints]
-    layers: list[torch.nn.Module] = []
-    for a, b in zip(dims[:-1], dims[1:], strict=True):
-        layers += [torch.nn.Linear(a, b), torch.nn.ELU()]
-    net = torch.nn.Sequential(*layers[:-1]).eval()
+    net = actor_mlp(layout.dim, spec.n_joints, hidden)
     torch.nn.init.zeros_(net[-1].weight)
     torch.nn.init.zeros_(net[-1].bias)
     directory.mkdir(parents=True, exist_ok=True)

@@ -140,6 +140,8 @@ def ablate(args) -> None:
                                 episode_s=args.episode_s)
         log(f"eval ours@{args.iterations}: {json.dumps(rows['ours'])}")
     for variant in args.variants.split(","):
+        if variant == "ours" and args.ours_run:
+            continue  # taken from the main run above
         train_traj = random_train if variant in ("random_traj", "deepwbc") else toss_train
         run = WORK / f"abl_{variant}"
         rows[variant] = train_and_eval(variant, train_traj, toss_eval, run, args.iterations, None, args.episodes)
