@@ -23,6 +23,7 @@ from umi_wbc.stack import WbcStack, zero_controller
 SPEC = load_spec()
 STAND = 2.0  # WbcService's MODES.index("STAND")
 TRACK = 3.0
+HOLD = 4.0
 
 
 def line_set(path, seconds: float = 2.0) -> None:
@@ -81,8 +82,10 @@ def test_stand_refuse_track_and_survive_garbage(stack):
     bus.session.put(pub.key, b"\xff\x00garbage", encoding=pub.stream.encoding)  # undecodable: dropped, counted
     pub.publish(trajectory_at(ees[-1], seconds=1.5, generation=2))  # at the TCP: tracking starts
     wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking")
-    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 10.0, interval_s=0.1,
-             what="standing again after the trajectory's end")
+    wait_for(lambda: latest_metrics(statuses).get("mode") == HOLD, 10.0, interval_s=0.1,
+             what="holding the last target after the trajectory's end")
+    pub.publish(trajectory_at(ees[-1], seconds=1.5, generation=3))  # a new one takes over from HOLD
+    wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking again")
     assert all(p.poll() is None for p in procs)
     rng = np.asarray(SPEC.joint_range_rad)
     for c in commands:
@@ -127,7 +130,7 @@ def test_replay_policy_drives_the_wbc_from_the_current_tcp(stack):
                                                               ees[-1].tcp_in_task.orientation))
     assert quat_angle(q_first, q_ee) < 0.05
     wait_for(lambda: latest_metrics(policy_status).get("done") == 1.0, 10.0, interval_s=0.1, what="replay done")
-    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 5.0, interval_s=0.1, what="standing")
+    wait_for(lambda: latest_metrics(statuses).get("mode") == HOLD, 5.0, interval_s=0.1, what="holding")
     gens = [c.generation for c in chunks]
     assert gens == sorted(gens) and len(gens) >= 15  # 10 Hz for 2 s
     last = chunks[-1].waypoints[-1].tcp_in_task.position_m

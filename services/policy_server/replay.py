@@ -6,7 +6,9 @@ Compose entry::
     policy:
       host: desktop
       run: umi_policy.replay:ReplayPolicy
-      params: {trajectories: toss.npz, index: 0, chunk_rate_hz: 10, horizon_s: 1.0}
+      params: {trajectories: toss.npz, index: 0, rate_hz: 10, horizon_s: 1.0}
+      # or, with no file: one generated trajectory (umi_traj.generators, deterministic in the seed)
+      params: {generate: {kind: toss, seed: 0, duration_s: 20}}
 
 Once ``ee/state`` has arrived and ``start_after_s`` has passed, the trajectory starts from the current TCP: its
 displacements and rotations, both in the task frame, are applied to the TCP's pose then (p(t) = p_tcp + traj_p(t)
@@ -22,34 +24,60 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pydantic import Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from umi_core import msgs
 from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
+from umi_traj.generators import KINDS, generate
 from umi_traj.rotations import quat_conj, quat_mul
 from umi_traj.trajset import TrajectoryFormatError, TrajectorySet
+
+
+class GenerateSpec(BaseModel):
+    """Generate the trajectory set at start instead of reading a file (what `umi traj generate` writes)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: str = Field(description=f"one of {', '.join(KINDS)}")
+    seed: int = 0
+    count: int = Field(1, ge=1)
+    duration_s: float | None = Field(None, gt=0.0, description="every trajectory this long (held at the end)")
 
 
 class ReplayPolicy(Service):
     class Config(ServiceConfig):
         rate_hz: float = Field(10.0, gt=0.0, le=100.0, description="chunks per second")
-        trajectories: str = Field(description="a trajectory set (.npz, `umi traj generate|import`)")
+        trajectories: str | None = Field(None, description="a trajectory set (.npz, `umi traj generate|import`)")
+        generate: GenerateSpec | None = Field(None, description="or generate the set at start")
         index: int = Field(0, ge=0, description="which trajectory of the set")
         horizon_s: float = Field(1.0, gt=0.0, description="each chunk covers this much of the future")
         waypoint_dt_s: float = Field(0.05, gt=0.0)
         start_after_s: float = Field(1.0, ge=0.0, description="wait after the first ee/state before starting")
         policy_id: str = "replay"
 
+        @model_validator(mode="after")
+        def _one_source(self):
+            if (self.trajectories is None) == (self.generate is None):
+                raise ValueError("give either trajectories (a file) or generate (kind, seed, ...), not both or "
+                                 "neither")
+            return self
+
     cfg: Config
 
     def setup(self) -> None:
         cfg = self.cfg
-        try:
-            self.ts = TrajectorySet.load(Path(cfg.trajectories))
-        except (FileNotFoundError, TrajectoryFormatError) as exc:
-            raise ComposeError(f"services.{self.name}.params.trajectories: {exc}") from None
+        if cfg.generate is not None:
+            g = cfg.generate
+            try:
+                self.ts = generate(g.kind, count=g.count, seed=g.seed, duration_s=g.duration_s)
+            except ValueError as exc:
+                raise ComposeError(f"services.{self.name}.params.generate: {exc}") from None
+        else:
+            try:
+                self.ts = TrajectorySet.load(Path(cfg.trajectories))
+            except (FileNotFoundError, TrajectoryFormatError) as exc:
+                raise ComposeError(f"services.{self.name}.params.trajectories: {exc}") from None
         if cfg.index >= len(self.ts):
             raise ComposeError(f"services.{self.name}.params.index: {cfg.index} is out of range, the set holds "
                                f"{len(self.ts)} trajectories")

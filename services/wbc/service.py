@@ -14,11 +14,15 @@ the staleness), and stamps each command with the joint state's stamp, so a recei
 Modes (the status's ``mode`` metric; every change is an event):
 
     DAMP --(joint states arrive)--> STAND_UP --(stand_up_s)--> STAND --(trajectory starting near the TCP)--> TRACK
-    TRACK --(stale odometry or joint states, the trajectory ended, a non-finite action)--> STAND holding the last
-    tracking targets; any mode --(inputs stale longer than damp_after_s)--> DAMP
+    TRACK --(the trajectory ended: no chunk came in time)--> HOLD: the controller keeps the TCP at the last target
+    TRACK, HOLD --(stale odometry or joint states, a non-finite action)--> STAND holding the last joint targets
+    STAND, HOLD --(a new trajectory starting near the TCP)--> TRACK
+    any mode --(inputs stale longer than damp_after_s)--> DAMP
 
-STAND and STAND_UP are a joint-space PD towards the default pose (the executor runs it at its own rate), so they
-need neither the policy nor the odometry. TRACK runs the exported controller on the shared observation. Safety:
+STAND and STAND_UP are a joint-space PD towards the default pose, or after tracking the last joint targets (the
+executor runs it at its own rate), so they need neither the policy nor the odometry. TRACK and HOLD run the
+exported controller on the shared observation: HOLD is tracking a target that no longer moves, so the legs
+keep balancing while the arm holds (a policy that dies mid-trajectory leaves the TCP where it was). Safety:
 a trajectory is refused (and the robot holds) if a target lies more than ``max_target_distance_m`` from the
 current TCP, or its first target is farther than ``start_max_error_m`` / ``start_max_error_rad`` when tracking
 would start; relative targets are clipped per axis to ``max_relative_target_m``; every command is finite and
@@ -45,7 +49,8 @@ from umi_wbc.obs import LayoutMismatch
 from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, se3_np
 from umi_wbc.trajectory_buffer import TrajectoryBuffer, TrajectoryRejected, validate
 
-MODES = ("DAMP", "STAND_UP", "STAND", "TRACK")
+MODES = ("DAMP", "STAND_UP", "STAND", "TRACK", "HOLD")
+CONTROLLED = ("TRACK", "HOLD")  # the modes that run the controller (and need fresh odometry)
 Mode = msgs.JointCommand.Mode
 
 
@@ -134,10 +139,10 @@ class WbcService(Service):
     def _set_mode(self, mode: str, now_s: float, why: str) -> None:
         if mode != self.mode:
             self.event(f"{self.mode} -> {mode}: {why}")
+            if mode in CONTROLLED and self.mode not in CONTROLLED:
+                self.rt.reset()  # the controller's action history starts fresh (HOLD <-> TRACK keeps it)
             self.mode = mode
             self._mode_since_s = now_s
-            if mode == "TRACK":
-                self.rt.reset()
 
     # --- the loop --------------------------------------------------------------------------------------------
     def step(self, tick: Tick) -> None:
@@ -151,7 +156,7 @@ class WbcService(Service):
             self.counts["wrong_joint_order"] += 1
             self.event("joints/state has another joint order (CRC): not used")
             state_ok = False
-        if not state_ok or (self.mode == "TRACK" and not odom_ok):
+        if not state_ok or (self.mode in CONTROLLED and not odom_ok):
             self.counts["stale_state" if not state_ok else "stale_odom"] += 1
             self._stale_since_s = self._stale_since_s or now_s
         else:
@@ -169,7 +174,7 @@ class WbcService(Service):
         if self.mode == "DAMP" and state_ok:
             self._stand_from_q = q.copy()
             self._set_mode("STAND_UP", now_s, "joint states arrived")
-        if self.mode == "TRACK" and not (state_ok and odom_ok):
+        if self.mode in CONTROLLED and not (state_ok and odom_ok):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
         base = self._base_in_task()
         tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
@@ -177,8 +182,10 @@ class WbcService(Service):
             self._publish_ee(tcp, js.gripper_width_m)
         self._take_trajectory(tcp, now_s, odom_ok and state_ok)
         if self.mode == "TRACK" and self.buffer.end_s < now_s:
-            self._set_mode("STAND", now_s, "the trajectory ended")
-        if self.mode == "TRACK":
+            pos, quat, width = self.buffer.sample([self.buffer.end_s])
+            self.buffer.hold(now_s, pos[0], quat[0], float(width[0]))
+            self._set_mode("HOLD", now_s, "the trajectory ended: holding its last target")
+        if self.mode in CONTROLLED:
             self._track(js, q, base, tcp, now_s)
         elif self.mode in ("STAND_UP", "STAND"):
             self._stand(now_s)
@@ -213,7 +220,7 @@ class WbcService(Service):
                 raise TrajectoryRejected(f"a target lies {dist:.2f} m from the TCP (limit "
                                          f"{self.cfg.max_target_distance_m} m)")
             if self.mode != "TRACK":
-                if self.mode != "STAND":
+                if self.mode not in ("STAND", "HOLD"):
                     raise TrajectoryRejected(f"the robot is in {self.mode}, not standing")
                 self.buffer = TrajectoryBuffer(self.cfg.smoothing_s)
                 self.buffer.replace(chunk, now_s)

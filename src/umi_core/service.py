@@ -174,6 +174,7 @@ class Service:
         self.stop_event = threading.Event()
         self.state = State.STATE_STARTING
         self.last_event = ""
+        self.status_wake = threading.Event()  # set by event(): publish the status now, not at the next second
         self._events = RateLimitedLog(self.log, interval_s=10.0)
         self.loop: RateLoop | TriggerLoop | None = None
         # Set in setup() (and .set() from a subscription callback) to step on an input's arrival, not a clock.
@@ -199,6 +200,7 @@ class Service:
         """Record a noteworthy event: shown in the status, logged (at most once per 10 s per text)."""
         self.last_event = text
         self._events.warning(text, "%s", text)
+        self.status_wake.set()  # the status reporter publishes it now, on its own thread
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -223,6 +225,9 @@ class Service:
         finally:
             self.state = State.STATE_STOPPING
             self.teardown()
+
+
+EVENT_STATUS_MIN_PERIOD_S = 0.05
 
 
 class StatusReporter:
@@ -280,14 +285,21 @@ class StatusReporter:
             query.reply(self._pub.key, self._latest, encoding=self._pub.stream.encoding)
 
     def _run(self) -> None:
-        while not self._stop.wait(self._period_s):
+        wake = self._svc.status_wake
+        while not self._stop.is_set():
+            wake.wait(self._period_s)
+            wake.clear()
+            if self._stop.is_set():
+                break
             try:
                 self._publish()
             except Exception as exc:  # the session may be closing
                 self._svc.log.debug("status publish failed: %s", exc)
+            self._stop.wait(EVENT_STATUS_MIN_PERIOD_S)  # a burst of events is one status, not one each
 
     def close(self) -> None:
         self._stop.set()
+        self._svc.status_wake.set()
         try:
             self._publish()  # last word: STOPPING
         except Exception:

@@ -24,6 +24,7 @@ def main() -> None:
         odom_cmd,  # noqa: F401
         record_cmd,  # noqa: F401
         sim_cmd,  # noqa: F401
+        simloop_cmd,  # noqa: F401
         topic,
         traj_cmd,  # noqa: F401
         wbc_cmd,  # noqa: F401

@@ -215,20 +215,32 @@ def _crashed(comp: Compose) -> list[str]:
 @app.command()
 def demo(
     compose: ComposeArg,
-    duration_s: Annotated[float, typer.Option("--duration", help="seconds to keep it running")] = 5.0,
+    duration_s: Annotated[float | None, typer.Option(
+        "--duration", help="seconds to keep it running (5); sim-in-the-loop: the toss's length (20)")] = None,
+    set_: SetOpt = None,
+    out: Annotated[Path, typer.Option("--out", help="sim-in-the-loop: folder for the MCAP and the PNG")] = Path(
+        ".umi/demo"),
     as_json: JsonOpt = False,
 ) -> None:
     """Start a composition in the background, show its status, run it a while, show it again, stop it.
 
-    Exits 0 only if every service became live and nothing crashed."""
+    A sim-in-the-loop composition (sim, wbc, policy, recorder: compose/sim.yaml) runs one episode instead: the
+    policy plays its trajectory, then tracking metrics, per-link latencies, the MCAP and a PNG of target vs
+    actual TCP path. Exits 0 only if every service became live and nothing crashed (sim-in-the-loop: the WBC
+    tracked to the end, no fall, the recording complete)."""
     try:
-        comp = load(compose, check_params=False)
+        comp = load(compose, set_ or [], check_params=False)
     except ComposeError as exc:
         fail(str(exc))
+    from umi_core.cli.simloop_cmd import demo_episode, is_sim_loop
+
+    if is_sim_loop(comp):
+        demo_episode(compose, out, set_ or [], duration_s, as_json)
+    duration_s = 5.0 if duration_s is None else duration_s
     say = err_console.print if as_json else console.print  # with --json, stdout carries only the JSON
     since_s = time.time()
     try:
-        launcher.up(compose, detach=True, out=sys.stderr if as_json else sys.stdout)
+        launcher.up(compose, overrides=set_ or [], detach=True, out=sys.stderr if as_json else sys.stdout)
     except launcher.LaunchError as exc:
         fail(str(exc), exc.exit_code)
     report: dict[str, Any] = {"composition": comp.name, "services": sorted(comp.services)}
