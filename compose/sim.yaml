@@ -1,7 +1,8 @@
 # Everything on one machine, in simulation. `umi up compose/sim.yaml` (or `make demo`).
 #
-# The robot interface in simulation (sim), its odometry (odom) and the recorder; the whole-body controller and a
-# policy server join in later issues.
+# The robot interface in simulation (sim), its odometry (odom), the whole-body controller (wbc) tracking what the
+# trajectory-replay policy (policy: the paper's "oracle") sends, and the recorder. `umi demo compose/sim.yaml`
+# runs one episode: the policy plays a 20 s toss from where the TCP stands, then everything is taken down.
 name: sim
 robot: go2
 
@@ -38,6 +39,23 @@ services:
     params:
       source: sim
       sim: {latency_s: 0.01}    # the pose latency the WBC is trained with; 0.14 imitates the iPhone
+  wbc:                          # 50 Hz whole-body control: joints/state + odom/pose + ee/trajectory -> joints/command
+    host: local
+    run: umi_wbc.service:WbcService
+    restart: on-failure
+    params:
+      controller: default       # the committed controller (services/wbc/controllers/default)
+      smoothing_s: 0.1          # a new chunk is blended in over this time
+      stand_up_s: 2.0
+  policy:                       # the oracle: a generated toss, chunks of 1 s at 10 Hz, as a learned policy sends
+    host: local
+    run: umi_policy.replay:ReplayPolicy
+    restart: "no"               # a restarted replay would start the trajectory again
+    params:
+      generate: {kind: toss, seed: 0, duration_s: 20}
+      rate_hz: 10
+      horizon_s: 1.0
+      start_after_s: 3.0        # after the first ee/state: the WBC stands up (stand_up_s) before it tracks
   recorder:
     host: local
     run: umi_core.record:RecorderService

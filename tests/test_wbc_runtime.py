@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from umi_sim.model import RobotModel
@@ -33,13 +34,15 @@ def test_runtime_observation_equals_the_training_observation(tmp_path):
         np.testing.assert_allclose(rt.observation(x)[0].numpy(), clean[i].numpy(), atol=2e-4)
 
 
-def test_the_traced_step_equals_observation_then_policy():
+@pytest.mark.parametrize("backend", ["onnx", "torchscript"])
+def test_the_one_call_step_equals_observation_then_policy(backend):
     from umi_robots import load_spec
     from umi_wbc.bench import _same_shape_controller
 
     spec = load_spec()
     ctrl = _same_shape_controller(spec)
-    rt = WbcRuntime(ctrl, spec)
+    rt = WbcRuntime(ctrl, spec, backend=backend)
+    assert rt.backend == backend
     rng = np.random.default_rng(1)
     base = se3_np(quat_to_matrix(np.array([0.99, 0.05, -0.03, 0.1]) / np.linalg.norm([0.99, 0.05, -0.03, 0.1])),
                   np.array([0.1, -0.2, 0.3]))

@@ -1,7 +1,8 @@
 """`umi bench wbc`: the WBC's compute per control step (shared observation + forward pass + clipping), one core.
 
-``step_us`` is what the service runs (WbcRuntime.step: forward kinematics, the builder and the network traced into
-one TorchScript call); ``eager_obs_us`` and ``eager_forward_us`` are the two parts called eagerly, for comparison.
+``step_us`` is what the service runs (WbcRuntime.step: forward kinematics, the builder and the network as one call
+on ONNX Runtime, or TorchScript without it); ``step_<backend>_us`` both backends timed side by side in one run;
+``eager_obs_us`` and ``eager_forward_us`` the two parts called eagerly in torch, for comparison.
 
 The controller is the committed default when it exists; otherwise an untrained network of the training's
 architecture (rsl-rl MLP 512-256-128, ELU; the weights do not change the time), and the result says so.
@@ -18,7 +19,7 @@ import torch
 from umi_robots import load_spec
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, Controller, load_controller
 from umi_wbc.obs import ObsLayout
-from umi_wbc.runtime import StepInput, WbcRuntime, se3_np
+from umi_wbc.runtime import StepInput, WbcRuntime, onnxruntime_available, se3_np
 
 
 def _same_shape_controller(spec) -> Controller:
@@ -49,33 +50,45 @@ def run_wbc_compute_bench(steps: int = 3000, core: int | None = 0) -> dict:
 def _time_steps(spec, steps: int, core: int | None) -> dict:
     trained = (DEFAULT_CONTROLLER_DIR / "controller.json").exists()
     ctrl = load_controller(DEFAULT_CONTROLLER_DIR, spec) if trained else _same_shape_controller(spec)
-    rt = WbcRuntime(ctrl, spec)
+    rt = WbcRuntime(ctrl, spec)  # what the service runs (ONNX Runtime when installed)
+    runtimes = {rt.backend: rt}
+    if onnxruntime_available():
+        runtimes["torchscript"] = WbcRuntime(ctrl, spec, backend="torchscript")
     rng = np.random.default_rng(0)
     base = se3_np(np.eye(3), np.array([0.0, 0.0, 0.28]))
     tcp = rt.tcp_in_task(np.asarray(spec.default_joint_pos_rad), base)
     n_t = len(ctrl.layout.target_times_s)
-    obs_us, fwd_us, total_us = (np.empty(steps) for _ in range(3))
+    step_us = {b: np.empty(steps) for b in runtimes}
+    obs_us, fwd_us = np.empty(steps), np.empty(steps)
     for k in range(steps + 200):  # 200 warm-up steps
         x = StepInput(q_rad=np.asarray(spec.default_joint_pos_rad) + rng.normal(0, 0.02, spec.n_joints),
                       dq_radps=rng.normal(0, 0.5, spec.n_joints), gyro_radps=rng.normal(0, 0.1, 3),
                       base_in_task=base, targets_in_task=np.repeat(tcp[None], n_t, axis=0))
-        # The step the service runs (inputs + one traced call of builder and network + clipping) ...
-        t0 = time.perf_counter_ns()
-        rt.step(x)
+        # The step as the service runs it (forward kinematics, inputs, one call of builder + network, clipping),
+        # on each backend in turn: side by side under the same load ...
+        for b, r in runtimes.items():
+            t0 = time.perf_counter_ns()
+            r.step(x)
+            if k >= 200:
+                step_us[b][k - 200] = (time.perf_counter_ns() - t0) / 1e3
+        # ... and, for the breakdown, the two parts called eagerly in torch.
         t1 = time.perf_counter_ns()
-        # ... and, for the breakdown, the same two parts called eagerly.
         obs = rt.observation(x)
         t2 = time.perf_counter_ns()
         ctrl.act(obs)
         t3 = time.perf_counter_ns()
         if k >= 200:
-            i = k - 200
-            total_us[i], obs_us[i], fwd_us[i] = (t1 - t0) / 1e3, (t2 - t1) / 1e3, (t3 - t2) / 1e3
-    return {"controller": str(DEFAULT_CONTROLLER_DIR) if trained else "untrained, same architecture",
-            "steps": steps, "core": core, "torch_threads": torch.get_num_threads(),
-            "eager_obs_us": _pct(obs_us), "eager_forward_us": _pct(fwd_us), "step_us": _pct(total_us),
-            "compute_p50_ms": float(np.percentile(total_us, 50)) / 1e3,
-            "compute_p99_ms": float(np.percentile(total_us, 99)) / 1e3}
+            obs_us[k - 200], fwd_us[k - 200] = (t2 - t1) / 1e3, (t3 - t2) / 1e3
+    out = {"controller": str(DEFAULT_CONTROLLER_DIR) if trained else "untrained, same architecture",
+           "backend": rt.backend, "steps": steps, "core": core, "torch_threads": torch.get_num_threads(),
+           "eager_obs_us": _pct(obs_us), "eager_forward_us": _pct(fwd_us),
+           **{f"step_{b}_us": _pct(a) for b, a in step_us.items()},
+           "step_us": _pct(step_us[rt.backend]),
+           "compute_p50_ms": float(np.percentile(step_us[rt.backend], 50)) / 1e3,
+           "compute_p99_ms": float(np.percentile(step_us[rt.backend], 99)) / 1e3}
+    if len(step_us) == 2:
+        out["onnx_over_torchscript_p50"] = out["step_onnx_us"]["p50"] / out["step_torchscript_us"]["p50"]
+    return out
 
 
 def run_wbc_stack_bench(seconds: float = 10.0) -> dict:

@@ -5,11 +5,18 @@ same quantities: joint positions and velocities, the IMU gyro (base angular velo
 orientation in the task frame (odometry), the TCP pose in the task frame (odometry x forward kinematics of the
 measured joints: the pose latency is the odometry's own) and the preview targets. Targets are joint positions
 q* = default + action_scale * action, clipped to the joint ranges; anything non-finite raises instead of leaving.
+
+Two ways to run builder + network as one call, both made at start from the same two pieces (the builder traced,
+the controller's TorchScript): ONNX Runtime (``backend="onnx"``, the default when onnxruntime is installed: one
+graph, one thread, a tenth of TorchScript's interpreter overhead on batch-one tensors) and TorchScript
+(``backend="torchscript"``). `umi bench wbc` times both side by side; a test holds them equal.
 """
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
+from typing import Literal
 
 import mujoco
 import numpy as np
@@ -65,17 +72,66 @@ class _ObsPolicy(torch.nn.Module):
         return self.policy(build_actor_obs(self.layout, *inputs, self.default_q))
 
 
-def _trace(module: _ObsPolicy, layout) -> torch.jit.ScriptModule:
+class _Obs(torch.nn.Module):
+    def __init__(self, layout, default_q: torch.Tensor):
+        super().__init__()
+        self.layout = layout
+        self.register_buffer("default_q", default_q)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return build_actor_obs(self.layout, *inputs, self.default_q)
+
+
+INPUT_NAMES = ("q", "dq", "base_quat", "gyro", "tcp", "base", "targets", "last_action")  # _inputs' order
+
+
+def _example(layout) -> tuple[torch.Tensor, ...]:
     n, k = len(layout.joint_names), len(layout.target_times_s)
     eye = torch.eye(4).unsqueeze(0)
-    example = (torch.zeros(1, n), torch.zeros(1, n), torch.tensor([[1.0, 0.0, 0.0, 0.0]]), torch.zeros(1, 3), eye,
-               eye, eye.unsqueeze(1).repeat(1, k, 1, 1), torch.zeros(1, n))
+    return (torch.zeros(1, n), torch.zeros(1, n), torch.tensor([[1.0, 0.0, 0.0, 0.0]]), torch.zeros(1, 3), eye,
+            eye, eye.unsqueeze(1).repeat(1, k, 1, 1), torch.zeros(1, n))
+
+
+def _trace(module: _ObsPolicy, layout) -> torch.jit.ScriptModule:
     with torch.inference_mode():
-        return torch.jit.freeze(torch.jit.trace(module.eval(), example, check_trace=False))
+        return torch.jit.freeze(torch.jit.trace(module.eval(), _example(layout), check_trace=False))
+
+
+def _onnx_session(layout, policy: torch.jit.ScriptModule, default_q: torch.Tensor):
+    """Builder (traced) and network (its TorchScript) exported to ONNX and joined into one graph; an ONNX Runtime
+    session on one thread. Returns (session, the input names it kept: unused inputs are pruned by the export)."""
+    import onnx
+    import onnxruntime as ort
+    from onnx import compose
+
+    def export(module, example, inputs, outputs) -> onnx.ModelProto:
+        buf = io.BytesIO()
+        torch.onnx.export(module, example, buf, dynamo=False, input_names=list(inputs), output_names=list(outputs),
+                          opset_version=18)
+        return onnx.load_from_string(buf.getvalue())
+
+    obs = export(_Obs(layout, default_q).eval(), _example(layout), INPUT_NAMES, ["obs"])
+    net = export(policy, (torch.zeros(1, layout.dim),), ["policy_obs"], ["action"])
+    net.ir_version = obs.ir_version = min(obs.ir_version, net.ir_version)
+    graph = compose.merge_models(obs, net, io_map=[("obs", "policy_obs")])
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    sess = ort.InferenceSession(graph.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    return sess, [i.name for i in sess.get_inputs()]
+
+
+def onnxruntime_available() -> bool:
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 class WbcRuntime:
-    def __init__(self, controller: Controller, spec: RobotSpec, model: RobotModel | None = None):
+    def __init__(self, controller: Controller, spec: RobotSpec, model: RobotModel | None = None,
+                 backend: Literal["onnx", "torchscript", "auto"] = "auto"):
         self.ctrl = controller
         self.spec = spec
         self.layout = controller.layout
@@ -88,8 +144,13 @@ class WbcRuntime:
         self._default_t = torch.tensor(self.default_q, dtype=torch.float32)
         self.last_action = np.zeros(spec.n_joints)
         torch.set_num_threads(1)  # one core: a 132 -> 18 MLP gains nothing from threads and loses to their wake-ups
-        self._graph = _trace(_ObsPolicy(self.layout, controller.policy, self._default_t), self.layout) \
-            if controller.policy is not None else None
+        if backend == "auto":
+            backend = "onnx" if onnxruntime_available() else "torchscript"
+        self.backend = backend if controller.policy is not None else "none"  # none: observations only
+        if self.backend == "onnx":
+            self._sess, self._onnx_inputs = _onnx_session(self.layout, controller.policy, self._default_t)
+        elif self.backend == "torchscript":
+            self._graph = _trace(_ObsPolicy(self.layout, controller.policy, self._default_t), self.layout)
 
     def tcp_in_base(self, q_rad: np.ndarray) -> np.ndarray:
         """Forward kinematics of the measured joints with the base at the origin."""
@@ -107,28 +168,30 @@ class WbcRuntime:
         """Forget the last action (the policy starts from the default pose, as every training episode did)."""
         self.last_action[:] = 0.0
 
+    def _arrays(self, x: StepInput) -> tuple[np.ndarray, ...]:
+        """build_actor_obs's per-step arguments (float32, batch of one) in INPUT_NAMES order."""
+        tcp = x.tcp_in_task if x.tcp_in_task is not None else self.tcp_in_task(x.q_rad, x.base_in_task)
+        f = np.float32
+        return (np.asarray(x.q_rad, f)[None], np.asarray(x.dq_radps, f)[None],
+                mat_to_quat_np(x.base_in_task[:3, :3]).astype(f)[None], np.asarray(x.gyro_radps, f)[None],
+                np.asarray(tcp, f)[None], np.asarray(x.base_in_task, f)[None], np.asarray(x.targets_in_task, f)[None],
+                self.last_action.astype(f)[None])
+
     def _inputs(self, x: StepInput) -> tuple[torch.Tensor, ...]:
-        """build_actor_obs's per-step arguments (batch of one), after the layout and before the default pose."""
-        f = torch.float32
-        return (
-            torch.as_tensor(x.q_rad, dtype=f).unsqueeze(0),
-            torch.as_tensor(x.dq_radps, dtype=f).unsqueeze(0),
-            torch.as_tensor(mat_to_quat_np(x.base_in_task[:3, :3]), dtype=f).unsqueeze(0),
-            torch.as_tensor(x.gyro_radps, dtype=f).unsqueeze(0),
-            torch.as_tensor(x.tcp_in_task if x.tcp_in_task is not None else self.tcp_in_task(x.q_rad, x.base_in_task),
-                            dtype=f).unsqueeze(0),
-            torch.as_tensor(x.base_in_task, dtype=f).unsqueeze(0),
-            torch.as_tensor(x.targets_in_task, dtype=f).unsqueeze(0),
-            torch.as_tensor(self.last_action, dtype=f).unsqueeze(0),
-        )
+        return tuple(torch.from_numpy(a) for a in self._arrays(x))
 
     def observation(self, x: StepInput) -> torch.Tensor:
         return build_actor_obs(self.layout, *self._inputs(x), self._default_t)
 
     def step(self, x: StepInput) -> np.ndarray:
         """Joint position targets (n,), within the joint ranges; raises NonFiniteAction instead of bad output."""
-        with torch.inference_mode():
-            action = self._graph(*self._inputs(x))[0].numpy().astype(np.float64)
+        if self.backend == "onnx":
+            arrays = dict(zip(INPUT_NAMES, self._arrays(x), strict=True))
+            out = self._sess.run(None, {k: arrays[k] for k in self._onnx_inputs})[0]
+            action = out[0].astype(np.float64)
+        else:
+            with torch.inference_mode():
+                action = self._graph(*self._inputs(x))[0].numpy().astype(np.float64)
         if not np.isfinite(action).all():
             raise NonFiniteAction("the controller returned a non-finite action")
         self.last_action = action

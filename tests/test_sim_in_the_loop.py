@@ -1,0 +1,135 @@
+"""compose/sim.yaml end to end: sim + odom + wbc + the replay policy + the recorder, started by the launcher as
+separate processes on real Zenoh (loopback), the committed controller tracking a toss and a pick; scored from the
+MCAP read back (umi_wbc.simloop) against the offline evaluation (`umi wbc eval`) of the same trajectory.
+
+Each test runs a copy of compose/sim.yaml on its own router port, robot name and launcher state dir, so nothing
+collides with a stack the user runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from umi_core import launcher
+from umi_core.bench import free_port
+from umi_traj.generators import generate
+from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
+from umi_wbc.simloop import run_episode
+from umi_wbc.train.eval import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+UMI = [sys.executable, "-c", "from umi_core.cli import main; main()"]
+TRACK_S = 15.0
+STAND, TRACK, HOLD = 2.0, 3.0, 4.0
+
+
+@pytest.fixture
+def sim_compose(tmp_path, monkeypatch):
+    """compose/sim.yaml on a free router port, its own robot name and launcher state dir."""
+    monkeypatch.setenv(launcher.STATE_DIR_ENV, str(tmp_path / "state"))
+    doc = yaml.safe_load((ROOT / "compose" / "sim.yaml").read_text())
+    port = free_port()
+    doc["name"] = f"sil{port}"
+    doc["robot"] = f"sil{port}"
+    doc["network"]["router"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+    doc["network"]["hosts"]["local"]["connect"] = [f"tcp/127.0.0.1:{port}"]
+    path = tmp_path / "sim.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _recording_complete(s: dict) -> None:
+    assert not s["truncated"], "the recording ends in a truncated record"
+    assert all(n > 0 for n in s["messages"].values()), s["messages"]
+    # Every 50 Hz command of the tracked span reached the file (stand-up's come on top).
+    assert s["messages"]["joints/command"] >= 0.9 * 50.0 * s["tracked_s"], s["messages"]
+    assert s["messages"]["sim/truth"] >= 0.9 * 200.0 * s["tracked_s"], s["messages"]
+
+
+@pytest.mark.parametrize("kind", ["toss", "pick"])
+def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path, kind):
+    ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=TRACK_S + 60.0, overrides=[
+        f"policy.generate.kind={kind}", f"policy.generate.duration_s={TRACK_S:g}"])
+    s = ep.summary
+    assert s["tracking_started"] and s["policy_done"], s["events"]
+    assert s["crashed"] == [], s["crashed"]
+    assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the {kind}"
+    assert s["tracked_s"] >= TRACK_S - 0.5
+    _recording_complete(s)
+    # The same trajectory offline: the training environment, full randomisation, 2 episodes on the CPU.
+    generate(kind, count=1, seed=0, duration_s=TRACK_S).save(tmp_path / f"{kind}.npz")
+    offline = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / f"{kind}.npz", episodes=2, episode_s=TRACK_S)
+    print(json.dumps({"sim_in_the_loop": {k: s[k] for k in ("pos_err_cm", "orn_err_deg", "control_path_p99_ms",
+                                                            "jitter_p99_ms")}, "offline": offline}))
+    assert s["pos_err_cm"] <= 1.5 * offline["pos_err_cm"], (s["pos_err_cm"], offline["pos_err_cm"])
+
+
+def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_path):
+    state: dict = {}
+
+    def during(t_s: float, watch) -> bool:
+        if "killed_at" not in state and t_s > 3.0:
+            pid = next(c["pid"] for c in launcher.read_state(_name(sim_compose))["children"]
+                       if c["name"] == "policy")
+            os.kill(pid, signal.SIGKILL)
+            state["killed_at"] = t_s
+        if "killed_at" in state and "hold_at" not in state and watch.metrics("wbc").get("mode") == HOLD:
+            state["hold_at"] = t_s
+        return "hold_at" in state and t_s > state["hold_at"] + 3.0 or t_s > 20.0
+
+    ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=40.0, during=during,
+                     overrides=[f"policy.generate.duration_s={TRACK_S:g}"])
+    s = ep.summary
+    assert "killed_at" in state and "hold_at" in state, s["events"]
+    # No new chunk: HOLD once the last chunk's horizon (1 s) has run out, plus a status period (1 s).
+    assert state["hold_at"] - state["killed_at"] < 2.5
+    assert "wbc: TRACK -> HOLD: the trajectory ended: holding its last target" in s["events"], s["events"]
+    assert not s["fell"]
+    assert s["wbc"]["mode"] == HOLD
+    # Holding: the last 2 s of truth, the TCP still and the trunk up.
+    t, tcp, z = ep.series["truth_time_s"], ep.series["truth_tcp_m"], ep.series["truth_trunk_z_m"]
+    last = t > t[-1] - 2.0
+    assert np.linalg.norm(tcp[last] - tcp[last].mean(axis=0), axis=-1).max() < 0.02
+    assert z[last].min() > 0.2
+
+
+def _name(compose: Path) -> str:
+    return yaml.safe_load(compose.read_text())["name"]
+
+
+def test_latency_sweep_injects_the_delay_and_writes_table_and_plot(sim_compose, tmp_path):
+    out = tmp_path / "sweep"
+    r = subprocess.run([*UMI, "latency-sweep", "--link", "joints/command", "--values", "0,25", "--episodes", "1",
+                        "--trajectory-s", "4", "--compose", str(sim_compose), "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=300, env=os.environ)
+    assert r.returncode == 0, r.stdout + r.stderr
+    result = json.loads(r.stdout)
+    rows = {row["delay_ms"]: row for row in result["table"]}
+    assert set(rows) == {0.0, 25.0} and result["zeroed"] == "sim.control_latency_s=0"
+    # The injected delay is what this subscriber measures on that link (sent_ns is stamped before the delay; the
+    # latency is corrected by the estimated clock offset between processes, good to a fraction of a ms).
+    assert rows[0.0]["link_latency_p50_ms"] < 15.0
+    assert 24.0 <= rows[25.0]["link_latency_p50_ms"] < 45.0
+    assert all(r["survival_pct"] == 100.0 for r in rows.values())
+    assert (out / "joints_command.json").exists() and (out / "joints_command.png").stat().st_size > 10_000
+
+
+def test_demo_json_keys_mcap_and_png(sim_compose, tmp_path):
+    r = subprocess.run([*UMI, "demo", str(sim_compose), "--duration", "5", "--out", str(tmp_path / "demo"), "--json"],
+                       capture_output=True, text=True, timeout=300, env=os.environ)
+    assert r.returncode == 0, r.stdout + r.stderr
+    report = json.loads(r.stdout)
+    for key in ("pos_err_cm", "orn_err_deg", "fell", "duration_s", "control_path_p99_ms"):
+        assert key in report, key
+    assert report["ok"] and report["fell"] is False and report["tracked_s"] >= 4.5
+    assert Path(report["recording"]).exists() and Path(report["png"]).stat().st_size > 10_000
+    assert launcher.read_state(_name(sim_compose)) is None, "the demo left the composition running"
