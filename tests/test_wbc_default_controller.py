@@ -1,0 +1,36 @@
+"""The committed controller (services/wbc/controllers/default) evaluated on this CPU agrees with its GPU evaluation.
+
+The GPU numbers are the eval JSON committed beside the run that produced the controller (500 held-out tosses,
+MuJoCo Warp on CUDA). A few CPU episodes of the same evaluation (the first trajectories of the same held-out set,
+MuJoCo Warp on the CPU) must land within the GPU run's episode-to-episode spread: a broken export, a layout
+drift or a CPU/GPU physics difference would move them out of it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from umi_traj.generators import generate
+from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
+from umi_wbc.train.eval import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+GPU_EVAL = ROOT / "docs" / "results" / "wbc" / "h200_ours_100it" / "eval_toss.json"
+EPISODES = 4
+
+
+def test_cpu_eval_of_the_default_controller_agrees_with_its_gpu_eval(tmp_path):
+    gpu = json.loads(GPU_EVAL.read_text())
+    meta = json.loads((DEFAULT_CONTROLLER_DIR / "controller.json").read_text())
+    assert meta["env_steps"] == gpu["train"]["env_steps"], "the eval JSON is not the default controller's"
+    # The held-out set is toss seed 1; trajectory k of a set does not depend on how many are generated.
+    generate("toss", count=EPISODES, seed=1).save(tmp_path / "toss_eval.npz")
+    cpu = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / "toss_eval.npz", episodes=EPISODES, device="cpu",
+                   episode_s=gpu["episode_s"])
+    print(json.dumps({"cpu": cpu, "gpu": {k: gpu[k] for k in ("pos_err_cm", "orn_err_deg", "survival_pct")}}))
+    for key, floor in (("pos_err_cm", 0.5), ("orn_err_deg", 1.0)):
+        # 3 standard errors of a mean of EPISODES episodes, plus a floor for the spread of so few.
+        tolerance = 3.0 * gpu[f"{key}_episode_std"] / math.sqrt(EPISODES) + floor
+        assert abs(cpu[key] - gpu[key]) <= tolerance, (key, cpu[key], gpu[key], tolerance)
