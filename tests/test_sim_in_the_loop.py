@@ -20,10 +20,9 @@ import pytest
 import yaml
 
 from umi_core import launcher
-from umi_core.bench import free_port
 from umi_traj.generators import generate
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
-from umi_wbc.simloop import run_episode
+from umi_wbc.simloop import isolated_copy, run_episode
 from umi_wbc.train.eval import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,15 +35,7 @@ STAND, TRACK, HOLD = 2.0, 3.0, 4.0
 def sim_compose(tmp_path, monkeypatch):
     """compose/sim.yaml on a free router port, its own robot name and launcher state dir."""
     monkeypatch.setenv(launcher.STATE_DIR_ENV, str(tmp_path / "state"))
-    doc = yaml.safe_load((ROOT / "compose" / "sim.yaml").read_text())
-    port = free_port()
-    doc["name"] = f"sil{port}"
-    doc["robot"] = f"sil{port}"
-    doc["network"]["router"]["listen"] = [f"tcp/127.0.0.1:{port}"]
-    doc["network"]["hosts"]["local"]["connect"] = [f"tcp/127.0.0.1:{port}"]
-    path = tmp_path / "sim.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
+    return isolated_copy(ROOT / "compose" / "sim.yaml", tmp_path)
 
 
 def _recording_complete(s: dict) -> None:

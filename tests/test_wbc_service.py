@@ -139,9 +139,12 @@ def test_replay_policy_drives_the_wbc_from_the_current_tcp(stack):
     assert all(np.diff([w.time_ns for w in c.waypoints]).min() > 0 for c in chunks) and times
 
 
-def test_stack_bench_measures_the_control_path_while_tracking():
+def test_stack_bench_measures_the_control_path_of_both_schedules():
     from umi_wbc.bench import run_wbc_stack_bench
 
     r = run_wbc_stack_bench(2.0)
-    assert r["tracking_throughout"] and r["commands"] >= 40  # 50 Hz for 2 s, on a busy machine
-    assert 0 < r["control_path_p50_ms"] <= r["control_path_p99_ms"] and r["loop_rate_hz"] > 0
+    for name in ("timesharing", "realtime"):
+        st = r[name]
+        assert 0 < st["control_path_p50_ms"] <= st["control_path_p99_ms"] and st["jitter_p99_ms"] > 0, st
+        assert not st["fell"]
+    assert r["control_path_p99_ms"] == r[r["composed"]]["control_path_p99_ms"]

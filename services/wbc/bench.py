@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -20,6 +21,8 @@ from umi_robots import load_spec
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, Controller, load_controller
 from umi_wbc.obs import ObsLayout
 from umi_wbc.runtime import StepInput, WbcRuntime, onnxruntime_available, se3_np
+
+COMPOSE_SIM = Path(__file__).resolve().parents[2] / "compose" / "sim.yaml"
 
 
 def _same_shape_controller(spec) -> Controller:
@@ -58,27 +61,35 @@ def _time_steps(spec, steps: int, core: int | None) -> dict:
     base = se3_np(np.eye(3), np.array([0.0, 0.0, 0.28]))
     tcp = rt.tcp_in_task(np.asarray(spec.default_joint_pos_rad), base)
     n_t = len(ctrl.layout.target_times_s)
-    step_us = {b: np.empty(steps) for b in runtimes}
-    obs_us, fwd_us = np.empty(steps), np.empty(steps)
-    for k in range(steps + 200):  # 200 warm-up steps
-        x = StepInput(q_rad=np.asarray(spec.default_joint_pos_rad) + rng.normal(0, 0.02, spec.n_joints),
-                      dq_radps=rng.normal(0, 0.5, spec.n_joints), gyro_radps=rng.normal(0, 0.1, 3),
-                      base_in_task=base, targets_in_task=np.repeat(tcp[None], n_t, axis=0))
-        # The step as the service runs it (forward kinematics, inputs, one call of builder + network, clipping),
-        # on each backend in turn: side by side under the same load ...
+    rows: dict[str, list[float]] = {b: [] for b in runtimes} | {"obs": [], "fwd": []}
+    block = 100  # each way runs blocks of consecutive steps, in turn: side by side, each with its own warm cache
+
+    def inputs() -> StepInput:
+        return StepInput(q_rad=np.asarray(spec.default_joint_pos_rad) + rng.normal(0, 0.02, spec.n_joints),
+                         dq_radps=rng.normal(0, 0.5, spec.n_joints), gyro_radps=rng.normal(0, 0.1, 3),
+                         base_in_task=base, targets_in_task=np.repeat(tcp[None], n_t, axis=0))
+
+    for k in range(-2, -(-steps // block)):  # two warm-up rounds
         for b, r in runtimes.items():
-            t0 = time.perf_counter_ns()
-            r.step(x)
-            if k >= 200:
-                step_us[b][k - 200] = (time.perf_counter_ns() - t0) / 1e3
-        # ... and, for the breakdown, the two parts called eagerly in torch.
-        t1 = time.perf_counter_ns()
-        obs = rt.observation(x)
-        t2 = time.perf_counter_ns()
-        ctrl.act(obs)
-        t3 = time.perf_counter_ns()
-        if k >= 200:
-            obs_us[k - 200], fwd_us[k - 200] = (t2 - t1) / 1e3, (t3 - t2) / 1e3
+            # The step as the service runs it: forward kinematics, inputs, one call of builder + network, clipping.
+            for _ in range(block):
+                x = inputs()
+                t0 = time.perf_counter_ns()
+                r.step(x)
+                if k >= 0:
+                    rows[b].append((time.perf_counter_ns() - t0) / 1e3)
+        for _ in range(block):  # the breakdown: the two parts called eagerly in torch
+            x = inputs()
+            t1 = time.perf_counter_ns()
+            obs = rt.observation(x)
+            t2 = time.perf_counter_ns()
+            ctrl.act(obs)
+            t3 = time.perf_counter_ns()
+            if k >= 0:
+                rows["obs"].append((t2 - t1) / 1e3)
+                rows["fwd"].append((t3 - t2) / 1e3)
+    step_us = {b: np.asarray(rows[b]) for b in runtimes}
+    obs_us, fwd_us = np.asarray(rows["obs"]), np.asarray(rows["fwd"])
     out = {"controller": str(DEFAULT_CONTROLLER_DIR) if trained else "untrained, same architecture",
            "backend": rt.backend, "steps": steps, "core": core, "torch_threads": torch.get_num_threads(),
            "eager_obs_us": _pct(obs_us), "eager_forward_us": _pct(fwd_us),
@@ -91,54 +102,68 @@ def _time_steps(spec, steps: int, core: int | None) -> dict:
     return out
 
 
-def run_wbc_stack_bench(seconds: float = 10.0) -> dict:
-    """sim + odom + wbc processes on loopback, the WBC tracking a held target: the control path (a joint state
-    published -> the command that answers it received, same host clock) and the WBC's period jitter (its status).
-    The controller: the committed default, else the training architecture with a zero last layer."""
+# The two ways the stack bench runs compose/sim.yaml, one after the other: every process time-sharing the cores
+# (the OS default), and the WBC and the simulator (the control path's two ends) at SCHED_FIFO priorities.
+REALTIME = {"wbc": 50, "sim": 49}
+
+
+def _sched_variant(realtime: bool):
+    def edit(doc: dict) -> None:
+        for name, svc in doc["services"].items():
+            svc.pop("sched", None)
+            if realtime and name in REALTIME:
+                svc["sched"] = {"realtime_priority": REALTIME[name]}
+    return edit
+
+
+def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = COMPOSE_SIM) -> dict:
+    """The whole sim stack (compose/sim.yaml: sim with its camera, odom, wbc, replay policy, recorder) tracking a
+    toss for ``seconds``, twice: time-sharing, then with the WBC and the simulator at real-time priority. Per run:
+    the control path (a joint state's send -> the command answering it received, one host clock) and the WBC's
+    50 Hz period jitter (its status), from umi_wbc.simloop."""
+    import os
     import tempfile
-    from pathlib import Path
 
-    from umi_core import msgs
-    from umi_core.clock import now_ns
-    from umi_wbc.stack import WbcStack, zero_controller
+    from umi_core.launcher import STATE_DIR_ENV
+    from umi_wbc.simloop import isolated_copy, run_episode
 
+    out: dict = {"compose": str(compose), "seconds": seconds}
     with tempfile.TemporaryDirectory() as tmp:
-        trained = (DEFAULT_CONTROLLER_DIR / "controller.json").exists()
-        ctrl = DEFAULT_CONTROLLER_DIR if trained else zero_controller(Path(tmp) / "ctrl")
-        with WbcStack(Path(tmp), {"controller": str(ctrl), "stand_up_s": 0.5}) as s:
-            sent: dict[int, int] = {}
-            path_ms: list[float] = []
-            ees: list[msgs.EEState] = []
-            s.bus.subscriber("joints/state", lambda m: sent.__setitem__(m.header.stamp_ns, m.header.sent_ns))
-            s.bus.subscriber("ee/state", ees.append)
+        saved = os.environ.get(STATE_DIR_ENV)
+        os.environ[STATE_DIR_ENV] = str(Path(tmp) / "state")
+        try:
+            for name, realtime in (("timesharing", False), ("realtime", True)):
+                path = isolated_copy(compose, Path(tmp) / name, _sched_variant(realtime))
+                ep = run_episode(path, Path(tmp) / name, timeout_s=seconds + 60.0,
+                                 overrides=[f"policy.generate.duration_s={seconds:g}"]).summary
+                if not ep["tracking_started"]:
+                    raise RuntimeError(f"the WBC never tracked ({name}): {ep['events']}")
+                out[name] = {k: ep[k] for k in ("control_path_p50_ms", "control_path_p99_ms", "jitter_p99_ms",
+                                                "pos_err_cm", "fell")}
+                # The WBC's own step time while it ran in the stack (its status): paced at 50 Hz, caches cold.
+                out[name]["in_stack_step_p99_us"] = ep["wbc"].get("step_p99_us", float("nan"))
+                out[name]["sched_problems"] = [e for e in ep["events"] if "not applied" in e]
+        finally:
+            if saved is None:
+                os.environ.pop(STATE_DIR_ENV, None)
+            else:
+                os.environ[STATE_DIR_ENV] = saved
+    best = "realtime" if out["realtime"]["control_path_p99_ms"] < out["timesharing"]["control_path_p99_ms"] else \
+        "timesharing"
+    out["realtime_over_timesharing_path_p99"] = (out["realtime"]["control_path_p99_ms"]
+                                                 / out["timesharing"]["control_path_p99_ms"])
+    # The issue's keys: the stack as compose/sim.yaml runs it (with its sched: entries).
+    composed = "realtime" if _has_realtime(compose) else "timesharing"
+    out.update(composed=composed, best=best, control_path_p99_ms=out[composed]["control_path_p99_ms"],
+               control_path_p50_ms=out[composed]["control_path_p50_ms"], jitter_p99_ms=out[composed]["jitter_p99_ms"])
+    return out
 
-            def on_command(m: msgs.JointCommand) -> None:
-                received = now_ns()
-                t = sent.get(m.header.stamp_ns)
-                if t is not None and m.mode == msgs.JointCommand.MODE_POSITION:
-                    path_ms.append((received - t) / 1e6)
 
-            s.bus.subscriber("joints/command", on_command)
-            _wait(lambda: s.metrics().get("mode") == 2.0 and ees, 120.0, "the WBC standing")
-            hold = msgs.EETrajectory(policy_id="bench", generation=1)
-            t0 = now_ns()
-            for k in range(int(seconds + 5) + 1):
-                w = hold.waypoints.add(time_ns=t0 + k * 1_000_000_000)
-                w.tcp_in_task.CopyFrom(ees[-1].tcp_in_task)
-            s.bus.publisher("ee/trajectory").publish(hold)
-            _wait(lambda: s.metrics().get("mode") == 3.0, 10.0, "the WBC tracking")
-            path_ms.clear()
-            time.sleep(seconds)
-            status = s.statuses["wbc"][-1]
-            tracked = s.metrics().get("mode") == 3.0
-    if not path_ms:
-        raise RuntimeError("no command answering a joint state was received")
-    a = np.asarray(path_ms)
-    return {"controller": str(DEFAULT_CONTROLLER_DIR) if trained else "zero last layer, training architecture",
-            "seconds": seconds, "commands": len(a), "tracking_throughout": tracked,
-            "control_path_p50_ms": float(np.percentile(a, 50)), "control_path_p99_ms": float(np.percentile(a, 99)),
-            "loop_rate_hz": status.loop_rate_hz, "jitter_p50_ms": status.period_jitter_p50_ms,
-            "jitter_p99_ms": status.period_jitter_p99_ms}
+def _has_realtime(compose) -> bool:
+    import yaml
+
+    doc = yaml.safe_load(Path(compose).read_text())
+    return any((svc.get("sched") or {}).get("realtime_priority") for svc in doc["services"].values())
 
 
 def _wait(predicate, timeout_s: float, what: str) -> None:

@@ -149,6 +149,7 @@ class WbcRuntime:
         self.backend = backend if controller.policy is not None else "none"  # none: observations only
         if self.backend == "onnx":
             self._sess, self._onnx_inputs = _onnx_session(self.layout, controller.policy, self._default_t)
+            self._bind_buffers()
         elif self.backend == "torchscript":
             self._graph = _trace(_ObsPolicy(self.layout, controller.policy, self._default_t), self.layout)
 
@@ -168,17 +169,29 @@ class WbcRuntime:
         """Forget the last action (the policy starts from the default pose, as every training episode did)."""
         self.last_action[:] = 0.0
 
-    def _arrays(self, x: StepInput) -> tuple[np.ndarray, ...]:
-        """build_actor_obs's per-step arguments (float32, batch of one) in INPUT_NAMES order."""
+    def _bind_buffers(self) -> None:
+        """Inputs and output live in arrays bound to the session once (by address): a step copies into them and
+        runs, with no per-call conversion of Python objects into ONNX Runtime values."""
+        example = dict(zip(INPUT_NAMES, (t.numpy() for t in _example(self.layout)), strict=True))
+        self._in = {k: np.zeros(example[k].shape, np.float32) for k in self._onnx_inputs}
+        self._out = np.zeros((1, self.spec.n_joints), np.float32)
+        b = self._binding = self._sess.io_binding()
+        for k, a in self._in.items():
+            b.bind_input(k, "cpu", 0, np.float32, list(a.shape), a.ctypes.data)
+        b.bind_output(self._sess.get_outputs()[0].name, "cpu", 0, np.float32, list(self._out.shape),
+                      self._out.ctypes.data)
+
+    def _values(self, x: StepInput) -> dict[str, np.ndarray]:
+        """build_actor_obs's per-step arguments (one robot, no batch axis), by INPUT_NAMES."""
         tcp = x.tcp_in_task if x.tcp_in_task is not None else self.tcp_in_task(x.q_rad, x.base_in_task)
-        f = np.float32
-        return (np.asarray(x.q_rad, f)[None], np.asarray(x.dq_radps, f)[None],
-                mat_to_quat_np(x.base_in_task[:3, :3]).astype(f)[None], np.asarray(x.gyro_radps, f)[None],
-                np.asarray(tcp, f)[None], np.asarray(x.base_in_task, f)[None], np.asarray(x.targets_in_task, f)[None],
-                self.last_action.astype(f)[None])
+        return {"q": x.q_rad, "dq": x.dq_radps, "base_quat": mat_to_quat_np(x.base_in_task[:3, :3]),
+                "gyro": x.gyro_radps, "tcp": tcp, "base": x.base_in_task, "targets": x.targets_in_task,
+                "last_action": self.last_action}
 
     def _inputs(self, x: StepInput) -> tuple[torch.Tensor, ...]:
-        return tuple(torch.from_numpy(a) for a in self._arrays(x))
+        """The same as float32 tensors with a batch axis of one, in INPUT_NAMES order."""
+        v = self._values(x)
+        return tuple(torch.as_tensor(np.asarray(v[k], np.float32)).unsqueeze(0) for k in INPUT_NAMES)
 
     def observation(self, x: StepInput) -> torch.Tensor:
         return build_actor_obs(self.layout, *self._inputs(x), self._default_t)
@@ -186,9 +199,11 @@ class WbcRuntime:
     def step(self, x: StepInput) -> np.ndarray:
         """Joint position targets (n,), within the joint ranges; raises NonFiniteAction instead of bad output."""
         if self.backend == "onnx":
-            arrays = dict(zip(INPUT_NAMES, self._arrays(x), strict=True))
-            out = self._sess.run(None, {k: arrays[k] for k in self._onnx_inputs})[0]
-            action = out[0].astype(np.float64)
+            for k, v in self._values(x).items():
+                if k in self._in:
+                    self._in[k][0] = v  # cast to float32 in place
+            self._sess.run_with_iobinding(self._binding)
+            action = self._out[0].astype(np.float64)
         else:
             with torch.inference_mode():
                 action = self._graph(*self._inputs(x))[0].numpy().astype(np.float64)

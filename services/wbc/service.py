@@ -32,6 +32,7 @@ within the joint ranges, or it is not sent (the executor's command timeout then 
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 from typing import Literal
 
@@ -103,6 +104,8 @@ class WbcService(Service):
         self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
                        "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0}
         self.last_pos_err_m = float("nan")
+        self._step_us = np.zeros(500)  # the controller step's compute time, the last 500 steps (10 s)
+        self._n_steps = 0
         self.cmd_pub = self.bus.publisher("joints/command")
         self.ee_pub = self.bus.publisher("ee/state")
         self._cmd = msgs.JointCommand(joint_order_crc32=self.spec.joint_order_crc32)
@@ -250,7 +253,10 @@ class WbcService(Service):
         now_i = int(np.argmin(np.abs(self.target_times_s)))
         self.last_pos_err_m = float(np.linalg.norm(tcp[:3, 3] - pos[now_i]))
         try:
+            t0 = time.perf_counter_ns()
             q_target = self.rt.step(x)
+            self._step_us[self._n_steps % len(self._step_us)] = (time.perf_counter_ns() - t0) / 1e3
+            self._n_steps += 1
         except NonFiniteAction as exc:
             self.counts["non_finite_actions"] += 1
             self._set_mode("STAND", now_s, str(exc))
@@ -303,4 +309,7 @@ class WbcService(Service):
         out = {"mode": float(MODES.index(self.mode)), **{k: float(v) for k, v in self.counts.items()}}
         if np.isfinite(self.last_pos_err_m):  # only once tracking has run (a status carries no NaN)
             out["pos_err_m"] = self.last_pos_err_m
+        if self._n_steps:  # in the running service: forward kinematics + builder + network + clipping
+            recent = self._step_us[:min(self._n_steps, len(self._step_us))]
+            out["step_p50_us"], out["step_p99_us"] = (float(v) for v in np.percentile(recent, [50, 99]))
         return out

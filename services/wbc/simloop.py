@@ -166,6 +166,29 @@ def plot_episode(ep: Episode, png: Path, title: str = "") -> Path:
 
 
 # --- running one --------------------------------------------------------------------------------------------
+def isolated_copy(compose: str | Path, work_dir: Path, edit: Callable[[dict], None] | None = None) -> Path:
+    """A copy of a one-host sim composition on a free router port, with its own name and robot (so it does not
+    meet a stack the user runs); ``edit`` may change the parsed document first. The launcher's state dir is the
+    caller's ($UMI_STATE_DIR)."""
+    import yaml
+
+    from umi_core.bench import free_port
+
+    doc = yaml.safe_load(Path(compose).read_text())
+    port = free_port()
+    doc["name"] = doc["robot"] = f"sil{port}"
+    doc["network"]["router"]["listen"] = [f"tcp/127.0.0.1:{port}"]
+    for host in doc["network"]["hosts"].values():
+        host["connect"] = [f"tcp/127.0.0.1:{port}"]
+    if edit is not None:
+        edit(doc)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    path = work_dir / f"{doc['name']}.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+
 class _Watch:
     """What this process sees on the bus while the episode runs: service statuses, per-link latency (the
     subscribers' statistics) and the control path (a joint state's send -> the command answering it, received

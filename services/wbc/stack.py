@@ -30,9 +30,10 @@ network:
   hosts:
     local: {{mode: peer, connect: ["tcp/127.0.0.1:{port}"], listen: ["tcp/127.0.0.1:0"]}}
 services:
-  sim: {{host: local, run: "umi_sim.service:SimService", params: {{backend: mujoco, camera_rate_hz: 0}}}}
+  sim: {{host: local, run: "umi_sim.service:SimService", params: {{backend: mujoco, camera_rate_hz: {camera_hz}}},
+         sched: {sched_sim}}}
   odom: {{host: local, run: "umi_odom.service:OdomService", params: {{source: sim, sim: {{latency_s: 0.01}}}}}}
-  wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {wbc}}}
+  wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {wbc}, sched: {sched_wbc}}}
   policy: {{host: local, run: "umi_policy.replay:ReplayPolicy", params: {policy}}}
 """
 
@@ -65,12 +66,16 @@ def zero_controller(directory: Path, spec: RobotSpec | None = None, hidden: tupl
 class WbcStack:
     """``with WbcStack(dir, wbc_params, policy_params) as s:`` s.bus, s.procs (name -> Popen), s.statuses."""
 
-    def __init__(self, work_dir: Path, wbc_params: dict, policy_params: dict | None = None):
+    def __init__(self, work_dir: Path, wbc_params: dict, policy_params: dict | None = None, *,
+                 sched: dict[str, dict] | None = None, camera_rate_hz: float = 0.0):
         self.port = free_port()
         self.robot = f"w{self.port}"
         self.path = Path(work_dir) / f"stack-{self.port}.yaml"
+        sched = sched or {}
         self.path.write_text(COMPOSE.format(robot=self.robot, port=self.port, wbc=json.dumps(wbc_params),
-                                            policy=json.dumps(policy_params or {})))
+                                            policy=json.dumps(policy_params or {}), camera_hz=camera_rate_hz,
+                                            sched_sim=json.dumps(sched.get("sim", {})),
+                                            sched_wbc=json.dumps(sched.get("wbc", {}))))
         self.names = ["sim", "odom", "wbc"] + (["policy"] if policy_params is not None else [])
         self.statuses: dict[str, list[msgs.ServiceStatus]] = {n: [] for n in self.names}
         self.logs: dict[str, str] = {}

@@ -56,12 +56,23 @@ class RestartSpec(_Strict):
     stable_after_s: float = Field(10.0, gt=0, description="a run this long resets the backoff")
 
 
+class SchedSpec(_Strict):
+    """How the OS schedules the service's process (as `chrt -f` / `taskset` would): a control loop sharing a
+    small computer with a simulator, a recorder and a camera gets the CPU when its input arrives."""
+
+    realtime_priority: int | None = Field(
+        None, ge=1, le=98, description="SCHED_FIFO priority for every thread of the process (needs root or "
+        "CAP_SYS_NICE; without them the service runs normally and says so)")
+    cpus: list[int] | None = Field(None, min_length=1, description="CPU affinity, e.g. [1]")
+
+
 class ServiceSpec(_Strict):
     host: str
     run: str = Field(description="module:Class of the service, e.g. umi_core.record:RecorderService")
     restart: RestartSpec = Field(default_factory=RestartSpec)
     params: dict[str, Any] = Field(default_factory=dict)
     env: dict[str, str] = Field(default_factory=dict)
+    sched: SchedSpec = Field(default_factory=SchedSpec)
 
     @field_validator("restart", mode="before")
     @classmethod

@@ -37,6 +37,24 @@ def bus_for(compose: Compose, host: str, source: str):
                netem=Netem.from_env(compose.netem))
 
 
+def apply_sched(sched) -> str:
+    """Apply a compose `sched:` entry to this process (threads started later inherit it); returns what could not
+    be applied, in one sentence ('' if everything was)."""
+    problems = []
+    if sched.cpus is not None:
+        try:
+            os.sched_setaffinity(0, sched.cpus)
+        except (OSError, ValueError) as exc:
+            problems.append(f"CPU affinity {sched.cpus} not applied ({exc})")
+    if sched.realtime_priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(sched.realtime_priority))
+        except (PermissionError, OSError) as exc:
+            problems.append(f"SCHED_FIFO priority {sched.realtime_priority} not applied ({exc.strerror or exc}: "
+                            "run as root or grant CAP_SYS_NICE)")
+    return "; ".join(problems)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m umi_core.run", description=__doc__.splitlines()[0])
     parser.add_argument("compose")
@@ -57,8 +75,11 @@ def main(argv: list[str] | None = None) -> int:
     from umi_core.service import StatusReporter, install_signal_handlers
 
     spec = compose.services[args.service]
+    sched_problem = apply_sched(spec.sched)  # before the session opens: Zenoh's threads inherit it
     bus = bus_for(compose, spec.host, source=args.service)
     service = cls(args.service, cfg, bus)
+    if sched_problem:
+        service.event(sched_problem)
     install_signal_handlers(service)
     reporter = StatusReporter(service)
     reporter.start()

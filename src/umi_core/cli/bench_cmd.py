@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import platform
 from dataclasses import asdict
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -73,21 +74,23 @@ def sim(
 def wbc(
     steps: Annotated[int, typer.Option(help="control steps timed for the compute part")] = 3000,
     core: Annotated[int, typer.Option(help="CPU core to pin the compute part to (-1: no pinning)")] = 0,
-    stack_seconds: Annotated[float, typer.Option(help="seconds of the running stack (0: compute only)")] = 10.0,
+    stack_seconds: Annotated[float, typer.Option(help="seconds of toss per stack run (0: compute only)")] = 10.0,
+    compose: Annotated[Path, typer.Option(help="the sim stack")] = Path("compose/sim.yaml"),
     as_json: JsonOpt = False,
 ) -> None:
-    """WBC compute per step on one core (p50/p99); in a running sim + odom + wbc stack, the control path (joint
+    """WBC compute per step on one core (p50/p99, both backends side by side); in the whole sim stack
+    (compose/sim.yaml) tracking a toss, time-sharing and then at real-time priority: the control path (joint
     state sent -> its command received) and the 50 Hz period jitter."""
     try:
         from umi_wbc.bench import run_wbc_compute_bench, run_wbc_stack_bench
     except ImportError as exc:
-        fail(f"the WBC runtime is not installed ({exc}): pip install -e '.[sim,train]'")
+        fail(f"the WBC runtime is not installed ({exc}): pip install -e '.[sim,robot,train]'")
     with console.status("timing the control step"):
         result = run_wbc_compute_bench(steps, None if core < 0 else core)
     if stack_seconds > 0:
-        with console.status(f"running sim + odom + wbc for {stack_seconds:g} s"):
+        with console.status(f"running {compose} twice, {stack_seconds:g} s of toss each"):
             try:
-                result["stack"] = run_wbc_stack_bench(stack_seconds)
+                result["stack"] = run_wbc_stack_bench(stack_seconds, compose)
             except RuntimeError as exc:
                 fail(f"the stack part failed: {exc}")
         for key in ("control_path_p99_ms", "jitter_p99_ms"):
@@ -97,10 +100,12 @@ def wbc(
         print(json.dumps(result))
         return
     table = Table("measure", "p50", "p99", title=f"umi bench wbc ({result['controller']})")
-    for part in ("step_us", "eager_obs_us", "eager_forward_us"):
+    for part in [k for k in result if k.startswith("step_") and k != "step_us"] + ["eager_obs_us", "eager_forward_us"]:
         table.add_row(f"{part.removesuffix('_us')} (us)", f"{result[part]['p50']:.1f}", f"{result[part]['p99']:.1f}")
     if "stack" in result:
-        st = result["stack"]
-        table.add_row("control path (ms)", f"{st['control_path_p50_ms']:.2f}", f"{st['control_path_p99_ms']:.2f}")
-        table.add_row("period jitter (ms)", f"{st['jitter_p50_ms']:.2f}", f"{st['jitter_p99_ms']:.2f}")
+        for name in ("timesharing", "realtime"):
+            st = result["stack"][name]
+            table.add_row(f"control path, {name} (ms)", f"{st['control_path_p50_ms']:.2f}",
+                          f"{st['control_path_p99_ms']:.2f}")
+            table.add_row(f"period jitter, {name} (ms)", "", f"{st['jitter_p99_ms']:.2f}")
     console.print(table)
