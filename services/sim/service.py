@@ -86,6 +86,8 @@ class SimRobot:
         self._js = msgs.JointState(joint_order_crc32=self.spec.joint_order_crc32)
         self._truth = msgs.SimTruth()
         self._clock = msgs.SimClock(lockstep=sim.cfg.lockstep)
+        self.command_age_ms = np.zeros(1000)  # the last 1000 position commands (20 s at 50 Hz)
+        self.n_ages = 0
         self.command_sub = bus.subscriber("joints/command", callback=self._on_command, robot=robot_id)
         bus.serve("sim/perturb", self._on_perturb, robot=robot_id)
         if sim.cfg.lockstep:
@@ -94,6 +96,13 @@ class SimRobot:
     def _on_command(self, cmd: msgs.JointCommand) -> None:
         # Zenoh's thread: check and queue only; the simulation thread applies it when its latency has passed.
         self.received += 1
+        if not self._sim.cfg.lockstep and cmd.mode == msgs.JointCommand.MODE_POSITION:
+            # A controller stamps its command with the joint state it answers (ours does): the age of that stamp
+            # on arrival is the control path as the actuator sees it (state measured -> command here).
+            age_ms = (now_ns() - cmd.header.stamp_ns) / 1e6
+            if 0.0 <= age_ms < 1000.0:
+                self.command_age_ms[self.n_ages % len(self.command_age_ms)] = age_ms
+                self.n_ages += 1
         try:
             targets = self.checker.targets(cmd)
         except CommandRejected as exc:
@@ -285,6 +294,10 @@ class SimService(Service):
             "command_values_clipped": sum(r.checker.clipped_values for r in self.robots),
             "command_timeouts": sum(r.timeouts for r in self.robots),
         }
+        ages = [r.command_age_ms[:min(r.n_ages, len(r.command_age_ms))] for r in self.robots if r.n_ages]
+        if ages:
+            a = np.concatenate(ages)
+            out["command_age_p50_ms"], out["command_age_p99_ms"] = (float(v) for v in np.percentile(a, [50, 99]))
         if self.camera is not None:
             out["camera_frames"] = self.camera.frames
             out["camera_render_ms"] = self.camera.render_ms

@@ -327,6 +327,7 @@ def run_episode(
         jitter = watch.statuses.get("wbc")
         links = links or _link_stats(watch)
         wbc_metrics = watch.metrics("wbc")
+        sim_metrics = watch.metrics("sim")
         events = list(watch.events)
         path_ms = np.asarray(watch.path_ms)
         crashed = _crashed(comp.name)
@@ -343,7 +344,11 @@ def run_episode(
         duration_s=time.monotonic() - started,
         policy_done=done_at is not None,
         tracking_started=tracking_since is not None,
-        control_path_p50_ms=_pct(path_ms, 50), control_path_p99_ms=_pct(path_ms, 99),
+        # The control path where the command lands: the simulator's age of the joint-state stamp each position
+        # command carries (its last 1000 commands); and as this process sees it, while tracking.
+        control_path_p50_ms=sim_metrics.get("command_age_p50_ms", float("nan")),
+        control_path_p99_ms=sim_metrics.get("command_age_p99_ms", float("nan")),
+        observer_path_p50_ms=_pct(path_ms, 50), observer_path_p99_ms=_pct(path_ms, 99),
         jitter_p99_ms=jitter.period_jitter_p99_ms if jitter is not None else float("nan"),
         links=links, wbc=wbc_metrics, events=[f"{s}: {e}" for s, e in dict.fromkeys(events)],
         crashed=[c for c in crashed if c != "supervisor"], netem=list(netem or []),

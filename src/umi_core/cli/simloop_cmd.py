@@ -81,8 +81,10 @@ def print_episode(s: dict[str, Any]) -> None:
     t.add_row("orientation error", f"{s['orn_err_deg']:.2f} deg")
     t.add_row("fell", str(s["fell"]))
     t.add_row("tracked", f"{s['tracked_s']:.1f} s of {s['duration_s']:.1f} s up")
-    t.add_row("control path (state -> command)", f"p50 {s['control_path_p50_ms']:.2f} ms, "
+    t.add_row("control path (state -> command at the sim)", f"p50 {s['control_path_p50_ms']:.2f} ms, "
               f"p99 {s['control_path_p99_ms']:.2f} ms")
+    t.add_row("  ... as this process sees it", f"p50 {s['observer_path_p50_ms']:.2f} ms, "
+              f"p99 {s['observer_path_p99_ms']:.2f} ms")
     t.add_row("WBC 50 Hz period jitter p99", f"{s['jitter_p99_ms']:.2f} ms")
     console.print(t)
     lt = Table("link", "Hz", "latency p50 ms", "p99 ms", box=box.SIMPLE, title="per-link latency (publish -> here)")
