@@ -65,27 +65,36 @@ def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path
 
 
 def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_path):
+    """The designed outcome is HOLD (the controller keeps the last target); on a loaded machine a joint-state gap
+    over 50 ms may have sent the WBC to STAND (joint-space hold of its last targets) first, and with no new
+    trajectory it stays there: either way it holds and stands, and never tracks again."""
     state: dict = {}
 
     def during(t_s: float, watch) -> bool:
-        if "killed_at" not in state and t_s > 3.0:
+        mode = watch.metrics("wbc").get("mode")
+        if "killed_at" not in state and t_s > 3.0 and mode == TRACK:
             pid = next(c["pid"] for c in launcher.read_state(_name(sim_compose))["children"]
                        if c["name"] == "policy")
             os.kill(pid, signal.SIGKILL)
             state["killed_at"] = t_s
-        if "killed_at" in state and "hold_at" not in state and watch.metrics("wbc").get("mode") == HOLD:
-            state["hold_at"] = t_s
-        return "hold_at" in state and t_s > state["hold_at"] + 3.0 or t_s > 20.0
+        elif "killed_at" in state:
+            if "held_at" not in state and mode in (HOLD, STAND):
+                state["held_at"], state["held_mode"] = t_s, mode
+            if "held_at" in state and mode == TRACK:
+                state["tracked_again"] = True
+        return "held_at" in state and t_s > state["held_at"] + 3.0 or t_s > 25.0
 
-    ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=40.0, during=during,
+    ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=45.0, during=during,
                      overrides=[f"policy.generate.duration_s={TRACK_S:g}"])
     s = ep.summary
-    assert "killed_at" in state and "hold_at" in state, s["events"]
-    # No new chunk: HOLD once the last chunk's horizon (1 s) has run out, plus a status period (1 s).
-    assert state["hold_at"] - state["killed_at"] < 2.5
-    assert "wbc: TRACK -> HOLD: the trajectory ended: holding its last target" in s["events"], s["events"]
+    assert "killed_at" in state and "held_at" in state, (state, s["events"])
+    # No new chunk: out of TRACK once the last chunk's horizon (1 s) has run out, plus a status period or two.
+    assert state["held_at"] - state["killed_at"] < 2.5, state
+    assert "tracked_again" not in state
+    if state["held_mode"] == HOLD:
+        assert "wbc: TRACK -> HOLD: the trajectory ended: holding its last target" in s["events"], s["events"]
     assert not s["fell"]
-    assert s["wbc"]["mode"] == HOLD
+    assert s["wbc"]["mode"] in (HOLD, STAND)
     # Holding: the last 2 s of truth, the TCP still and the trunk up.
     t, tcp, z = ep.series["truth_time_s"], ep.series["truth_tcp_m"], ep.series["truth_trunk_z_m"]
     last = t > t[-1] - 2.0
