@@ -46,7 +46,7 @@ def line_trajectories(device: str, count: int = 8, seconds: float = 10.0) -> Pac
                               (lengths - 1).float() * 0.005, 200.0)
 
 
-def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True) -> dict[str, float]:
+def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True, profile_steps: int = 0) -> dict[str, float]:
     decimation = 4
     out: dict[str, float] = {"envs": envs, "device": device}
     if bare:
@@ -82,7 +82,27 @@ def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True) -> dict
     if bare:
         out["env_over_bare"] = out["env_physics_steps_per_s"] / out["bare_physics_steps_per_s"]
     _phase(f"env: {out['env_physics_steps_per_s']:.0f} physics steps/s")
+    if profile_steps:
+        out["profile"] = _profile(env, gen, profile_steps, device)
     return out
+
+
+def _profile(env: WbcEnv, gen: torch.Generator, steps: int, device: str) -> list[dict]:
+    """Where an env step's time goes: torch.profiler over ``steps`` steps (CPU ops and, on CUDA, every kernel,
+    Warp's included), the 25 largest by self time; also printed as a table on stderr."""
+    from torch.profiler import ProfilerActivity, profile
+
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.startswith("cuda") else [])
+    with profile(activities=activities) as prof:
+        for _ in range(steps):
+            env.step(torch.randn(env.num_envs, env.num_actions, generator=gen, device=env.device) * 0.5)
+        _sync(device)
+    cuda = device.startswith("cuda")
+    key = "self_device_time_total" if cuda else "self_cpu_time_total"
+    print(prof.key_averages().table(sort_by=key, row_limit=25), file=sys.stderr, flush=True)
+    rows = sorted(prof.key_averages(), key=lambda e: getattr(e, key), reverse=True)[:25]
+    return [{"name": e.key, "calls": e.count, "self_cpu_us": e.self_cpu_time_total,
+             "self_device_us": getattr(e, "self_device_time_total", 0.0)} for e in rows]
 
 
 if __name__ == "__main__":
@@ -94,5 +114,6 @@ if __name__ == "__main__":
     parser.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--no-bare", dest="bare", action="store_false", help="skip the bare-physics baseline")
+    parser.add_argument("--profile", type=int, default=0, metavar="STEPS", help="profile this many env steps")
     args = parser.parse_args()
-    print(json.dumps(run(args.envs, args.device, args.seconds, args.bare)))
+    print(json.dumps(run(args.envs, args.device, args.seconds, args.bare, args.profile)))
