@@ -58,21 +58,9 @@ def mat_to_quat_np(rot: np.ndarray) -> np.ndarray:
     return q
 
 
-class _ObsPolicy(torch.nn.Module):
-    """The shared observation builder followed by the controller, as one module: traced once, a control step is
-    one TorchScript call instead of some forty eager torch calls on batch-one tensors."""
-
-    def __init__(self, layout, policy, default_q: torch.Tensor):
-        super().__init__()
-        self.layout = layout
-        self.policy = policy
-        self.register_buffer("default_q", default_q)
-
-    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
-        return self.policy(build_actor_obs(self.layout, *inputs, self.default_q))
-
-
 class _Obs(torch.nn.Module):
+    """The shared observation builder as a module (batch-one inputs in INPUT_NAMES order -> observation)."""
+
     def __init__(self, layout, default_q: torch.Tensor):
         super().__init__()
         self.layout = layout
@@ -80,6 +68,19 @@ class _Obs(torch.nn.Module):
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         return build_actor_obs(self.layout, *inputs, self.default_q)
+
+
+class _ObsPolicy(torch.nn.Module):
+    """The builder followed by the controller, as one module: traced once, a control step is one TorchScript
+    call instead of some forty eager torch calls on batch-one tensors."""
+
+    def __init__(self, layout, policy, default_q: torch.Tensor):
+        super().__init__()
+        self.obs = _Obs(layout, default_q)
+        self.policy = policy
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.policy(self.obs(*inputs))
 
 
 INPUT_NAMES = ("q", "dq", "base_quat", "gyro", "tcp", "base", "targets", "last_action")  # _inputs' order

@@ -276,14 +276,13 @@ def run_episode(
     ends."""
     out_dir.mkdir(parents=True, exist_ok=True)
     say = log or (lambda _text: None)
-    base = load(compose, check_params=False)
+    comp = load(compose, overrides, check_params=False)
     for needed in ("sim", "wbc", "policy", "recorder"):
-        if needed not in base.services:
+        if needed not in comp.services:
             raise EpisodeError(f"{compose} has no {needed!r} service: a sim-in-the-loop episode needs sim, odom, "
                                "wbc, policy and recorder (see compose/sim.yaml)")
-    recording = out_dir / f"{base.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
-    overrides = [*(overrides or []), f"recorder.output={recording}"]
-    comp = load(compose, overrides, check_params=False)
+    recording = out_dir / f"{comp.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    overrides = [*(overrides or []), f"recorder.output={recording}"]  # for the launcher; nothing here reads it
     smoothing_s = float(comp.services["wbc"].params.get("smoothing_s", 0.1))
     endpoints = _router_endpoints(comp)
     started = time.monotonic()
@@ -324,7 +323,7 @@ def run_episode(
                 say(f"the policy did not finish within {timeout_s:g} s; stopping")
                 break
             time.sleep(0.1)
-        jitter = watch.statuses.get("wbc")
+        wbc_status = watch.statuses.get("wbc")
         links = links or _link_stats(watch)
         wbc_metrics = watch.metrics("wbc")
         sim_metrics = watch.metrics("sim")
@@ -349,7 +348,7 @@ def run_episode(
         control_path_p50_ms=sim_metrics.get("command_age_p50_ms", float("nan")),
         control_path_p99_ms=sim_metrics.get("command_age_p99_ms", float("nan")),
         observer_path_p50_ms=_pct(path_ms, 50), observer_path_p99_ms=_pct(path_ms, 99),
-        jitter_p99_ms=jitter.period_jitter_p99_ms if jitter is not None else float("nan"),
+        jitter_p99_ms=wbc_status.period_jitter_p99_ms if wbc_status is not None else float("nan"),
         links=links, wbc=wbc_metrics, events=[f"{s}: {e}" for s, e in dict.fromkeys(events)],
         crashed=[c for c in crashed if c != "supervisor"], netem=list(netem or []),
     )

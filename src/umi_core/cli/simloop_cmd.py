@@ -18,7 +18,7 @@ from umi_core.compose import Compose, ComposeError, load
 
 # --link NAME -> the key expression the delay goes on, and the compose parameter whose modelled latency on that
 # link is set to 0 for the sweep (so the swept value is the whole modelled latency there, not an addition).
-LINKS: dict[str, tuple[str, str | None]] = {
+SWEEP_LINKS: dict[str, tuple[str, str | None]] = {
     "joints/command": ("umi/*/joints/command", "sim.control_latency_s=0"),
     "odom/pose": ("umi/*/odom/pose", "odom.sim.latency_s=0"),
     "ee/trajectory": ("umi/*/ee/trajectory", None),
@@ -98,7 +98,7 @@ ValuesOpt = Annotated[str, typer.Option("--values", help="delays in ms, comma-se
 
 @app.command("latency-sweep")
 def latency_sweep(
-    link: Annotated[str, typer.Option("--link", help=f"where the delay goes: {' | '.join(LINKS)}")],
+    link: Annotated[str, typer.Option("--link", help=f"where the delay goes: {' | '.join(SWEEP_LINKS)}")],
     values: ValuesOpt,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="sim-in-the-loop episodes per value")] = 1,
     compose: Annotated[Path, typer.Option("--compose", help="the sim-in-the-loop composition")] = Path(
@@ -115,8 +115,8 @@ def latency_sweep(
     Each episode uses another toss (policy.generate.seed = episode index), the same ones for every value."""
     from umi_wbc.simloop import EpisodeError, finite_or_none, run_episode
 
-    if link not in LINKS:
-        fail(f"--link {link!r} is not one of {', '.join(LINKS)}")
+    if link not in SWEEP_LINKS:
+        fail(f"--link {link!r} is not one of {', '.join(SWEEP_LINKS)}")
     try:
         delays = [float(v) for v in values.split(",") if v.strip()]
     except ValueError:
@@ -129,7 +129,7 @@ def latency_sweep(
         fail(str(exc))
     if not is_sim_loop(comp):
         fail(f"{compose} is not a sim-in-the-loop composition (needs sim, wbc, policy and recorder services)")
-    key, zero = LINKS[link]
+    key, zero = SWEEP_LINKS[link]
     say = err_console.print if as_json else console.print
     rows: list[dict[str, Any]] = []
     for d in delays:
