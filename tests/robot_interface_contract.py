@@ -192,13 +192,15 @@ class RobotInterfaceContract:
         time.sleep(iface.command_timeout_s + 0.3)
         states = collect(iface.bus, "joints/state", 0.5)
         assert states
-        damping_kd = spec.array("damping_kd")
+        damping_kd, limit = spec.array("damping_kd"), spec.array("torque_limit_nm")
+        residuals = []
         for m in states[-20:]:
             # Damping: tau = -kd dq, with no position term left.
             tau, dq = np.array(m.effort_nm), np.array(m.velocity_radps)
-            expected = np.clip(-damping_kd * dq, -spec.array("torque_limit_nm"), spec.array("torque_limit_nm"))
-            # 2 N m: the reported torque is the one of the last physics step, dq the current one; a position term
-            # left over (kp 40 on a collapsing robot) would be tens of N m.
-            assert np.abs(tau - expected).max() < 2.0, (tau - expected).round(2)
+            residuals.append(np.abs(tau - np.clip(-damping_kd * dq, -limit, limit)).max())
+        # 2 N m: the reported torque is the one of the last physics step, dq the current one, so a foot or a link
+        # hitting the floor in between leaves a few N m in one message or two (CI saw 3 N m once). A position term
+        # left over (kp 40 on a collapsing robot) would be tens of N m in every message, hence the count.
+        assert sum(r < 2.0 for r in residuals) >= 15, np.round(residuals, 2)
         status = iface.latest_status(len(iface.statuses))
         assert status.metrics.get("command_timeouts", 0) >= 1
