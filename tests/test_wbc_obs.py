@@ -117,3 +117,18 @@ def test_remaining_terms_pinned():
     assert terms.feet_under_hips(_state(foot_xy_m=feet), 0.5).item() == pytest.approx(1 - math.exp(-1))
     tilted = torch.tensor([[0.6, 0.0, -0.8]])
     assert terms.orientation(_state(gravity_body=tilted)).item() == pytest.approx(0.36)
+
+
+def test_quat_to_mat_agrees_with_mujoco_and_normalises():
+    import mujoco
+    import numpy as np
+
+    q = torch.randn(200, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    q = q / q.norm(dim=-1, keepdim=True)
+    ref = np.zeros((200, 9))
+    for i, qi in enumerate(q.numpy()):
+        mujoco.mju_quat2Mat(ref[i], qi)
+    ref = torch.from_numpy(ref).reshape(200, 3, 3)
+    assert (quat_to_mat(q) - ref).abs().max() < 1e-12
+    assert (quat_to_mat(2.5 * q) - ref).abs().max() < 1e-12  # a scaled quaternion is the same rotation
+    assert (projected_gravity(q) + ref[:, 2, :]).abs().max() < 1e-12

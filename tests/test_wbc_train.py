@@ -132,3 +132,24 @@ def test_transport_moves_the_task_frame_about_the_base(toss_file):
     assert (after - base)[:, :2].norm(dim=-1) == pytest.approx((before - base)[:, :2].norm(dim=-1), abs=1e-5)
     assert after[:, 2] == pytest.approx(before[:, 2], abs=1e-5)
     assert (after - before).norm(dim=-1).max() > 1e-3
+
+
+def test_a_masked_reset_resets_those_envs_and_leaves_the_others(toss_file):
+    """Resets take a mask (no GPU sync to select envs): the masked env starts over, the other keeps its state."""
+    from umi_traj.trajset import TrajectorySet
+
+    env = WbcEnv(env_config(num_envs=2, seed=5), TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+    for _ in range(3):
+        env.step(torch.full((2, 18), 0.3))
+    keep = {k: getattr(env, k)[1].clone() for k in ("qpos", "qvel", "task_offset", "kp", "body_mass")}
+    steps_kept = int(env.episode_length_buf[1])
+    env._reset(torch.tensor([True, False]))
+    assert int(env.episode_length_buf[0]) == 0 and int(env.episode_length_buf[1]) == steps_kept == 3
+    assert float(env.qvel[0].abs().max()) == 0.0 and float(env.action[0].abs().max()) == 0.0
+    assert env.qpos[0, 2] == pytest.approx(env_config().base_start_m[2])
+    for k, v in keep.items():
+        assert torch.equal(getattr(env, k)[1], v), k
+    # Randomised fields of the reset env are drawn around nominal: kp is nominal x a ratio from the table's range.
+    lo, hi = env.cfg.randomisation.kp_ratio
+    ratio = env.kp[0] / env.kp_nominal
+    assert bool(((ratio >= lo - 1e-6) & (ratio <= hi + 1e-6)).all())

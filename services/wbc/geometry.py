@@ -5,13 +5,37 @@ from __future__ import annotations
 import torch
 
 
+def _quat_to_mat_basis() -> torch.Tensor:
+    """C (16, 9) with R.flatten() = (q q^T).flatten() @ C for a unit quaternion q = (w, x, y, z)."""
+    w, x, y, z = range(4)
+    rows = (  # each entry of R as +-coefficients of the products q_a q_b (homogeneous form: no 1 - ...)
+        {(w, w): 1, (x, x): 1, (y, y): -1, (z, z): -1}, {(x, y): 2, (w, z): -2}, {(x, z): 2, (w, y): 2},
+        {(x, y): 2, (w, z): 2}, {(w, w): 1, (x, x): -1, (y, y): 1, (z, z): -1}, {(y, z): 2, (w, x): -2},
+        {(x, z): 2, (w, y): -2}, {(y, z): 2, (w, x): 2}, {(w, w): 1, (x, x): -1, (y, y): -1, (z, z): 1},
+    )
+    basis = torch.zeros(16, 9, dtype=torch.float64)
+    for entry, coeffs in enumerate(rows):
+        for (a, b), c in coeffs.items():
+            basis[4 * a + b, entry] = c
+    return basis
+
+
+_BASIS64 = _quat_to_mat_basis()
+_BASIS: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
+
+
 def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
-    w, x, y, z = q.unbind(-1)
-    return torch.stack((
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ), dim=-1).reshape(*q.shape[:-1], 3, 3)
+    """Rotation matrices of quaternions (..., 4) -> (..., 3, 3), normalised first.
+
+    One outer product and one matrix product (a handful of kernels on a GPU, where the entry-by-entry formula
+    launched about thirty); the basis is cached per device, so no host-to-device copy per call."""
+    key = (q.device, q.dtype)
+    basis = _BASIS.get(key)
+    if basis is None:
+        basis = _BASIS[key] = _BASIS64.to(device=q.device, dtype=q.dtype)
+    outer = (q.unsqueeze(-1) * q.unsqueeze(-2)).reshape(*q.shape[:-1], 16)
+    rot = (outer @ basis) / (q * q).sum(-1, keepdim=True)
+    return rot.reshape(*q.shape[:-1], 3, 3)
 
 
 def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

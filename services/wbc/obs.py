@@ -22,6 +22,8 @@ from typing import Literal
 
 import torch
 
+from umi_wbc.geometry import quat_to_mat
+
 PAPER_TARGET_TIMES_S = (-0.06, -0.04, -0.02, 0.0, 0.02, 0.04, 0.06, 1.0)
 OBS_FORMAT = "umi-wbc-obs/1"
 
@@ -115,9 +117,7 @@ def invert_se3(t: torch.Tensor) -> torch.Tensor:
 
 def projected_gravity(base_quat_wxyz: torch.Tensor) -> torch.Tensor:
     """Gravity direction (0, 0, -1) of the world in the base frame, from the base orientation (w, x, y, z)."""
-    w, x, y, z = base_quat_wxyz.unbind(-1)
-    # R^T @ (0, 0, -1) = -(third row of R)
-    return -torch.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), dim=-1)
+    return -quat_to_mat(base_quat_wxyz)[..., 2, :]  # R^T @ (0, 0, -1) = -(third row of R)
 
 
 def build_actor_obs(
@@ -148,15 +148,19 @@ def build_actor_obs(
     return torch.cat([parts[name] for name, _ in layout.terms()], dim=-1)
 
 
-def add_noise(layout: ObsLayout, obs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """Training noise (uniform +-amplitude per term, after scaling) on a copy of a built observation."""
-    noisy = obs.clone()
-    start = 0
-    for name, size in layout.terms():
-        amplitude = layout.noise.get(name, 0.0)
-        if amplitude:
-            part = noisy[:, start:start + size]
-            u = torch.rand(part.shape, generator=generator, device=obs.device, dtype=obs.dtype)
-            part += (u * 2 - 1) * amplitude
-        start += size
-    return noisy
+def add_noise(layout: ObsLayout, obs: torch.Tensor, generator: torch.Generator,
+              amplitudes: torch.Tensor | None = None) -> torch.Tensor:
+    """Training noise (uniform +-amplitude per term, after scaling) added to a built observation (a new tensor).
+
+    ``amplitudes``: noise_amplitudes(layout) on obs's device, given by a caller that adds noise every step (one
+    host-to-device copy less per step)."""
+    if amplitudes is None:
+        amplitudes = noise_amplitudes(layout, obs.device, obs.dtype)
+    u = torch.rand(obs.shape, generator=generator, device=obs.device, dtype=obs.dtype)
+    return obs + (u * 2 - 1) * amplitudes
+
+
+def noise_amplitudes(layout: ObsLayout, device, dtype=torch.float32) -> torch.Tensor:
+    """The noise amplitude of each observation value (layout.noise per term, 0 where it has none)."""
+    per_value = [layout.noise.get(name, 0.0) for name, size in layout.terms() for _ in range(size)]
+    return torch.tensor(per_value, device=device, dtype=dtype)

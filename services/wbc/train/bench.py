@@ -1,8 +1,9 @@
 """Environment throughput against bare physics at the same world count, side by side in one run.
 
 bare: the simulator's MuJoCo Warp backend stepping (PD kernel + physics); env: WbcEnv.step with random actions
-(physics substeps, observations with noise, rewards, terminations, resets, perturbations). Physics steps per second
-of both, and their ratio (the issue's target: env >= 50 % of bare).
+(physics substeps, observations with noise, rewards, terminations, resets, perturbations); physics only: the env's
+own physics graph on the worlds the env left. Physics steps per second of each, and the ratios (the issue's
+target: env >= 50 % of bare).
 
     python -m umi_wbc.train.bench --envs 4096 --device cuda:0
 """
@@ -79,9 +80,19 @@ def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True, profile
     wall = time.perf_counter() - t0
     out["env_physics_steps_per_s"] = envs * n_policy * decimation / wall
     out["env_policy_steps_per_s"] = envs * n_policy / wall
+    _phase(f"env: {out['env_physics_steps_per_s']:.0f} physics steps/s")
+    # The env's own physics graph alone, on the worlds the env left (fallen, pushed, randomised robots have more
+    # contacts than the bare benchmark's standing ones): what the env's torch part costs, apart from physics.
+    n_policy, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        env._physics()
+        n_policy += 1
+    _sync(device)
+    out["env_physics_only_steps_per_s"] = envs * n_policy * decimation / (time.perf_counter() - t0)
+    out["env_over_physics_only"] = out["env_physics_steps_per_s"] / out["env_physics_only_steps_per_s"]
+    _phase(f"env physics graph alone: {out['env_physics_only_steps_per_s']:.0f} physics steps/s")
     if bare:
         out["env_over_bare"] = out["env_physics_steps_per_s"] / out["bare_physics_steps_per_s"]
-    _phase(f"env: {out['env_physics_steps_per_s']:.0f} physics steps/s")
     if profile_steps:
         out["profile"] = _profile(env, gen, profile_steps, device)
     return out

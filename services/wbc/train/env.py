@@ -26,7 +26,7 @@ from umi_sim.backend_warp import _pd_kernel  # the one PD law of the Warp side (
 from umi_sim.model import RobotModel
 from umi_traj.packed import PackedTrajectories
 from umi_wbc.geometry import quat_from_euler_xyz, quat_from_yaw, quat_to_mat, rotation_angle, se3
-from umi_wbc.obs import ObsLayout, add_noise, build_actor_obs, invert_se3, projected_gravity
+from umi_wbc.obs import ObsLayout, add_noise, build_actor_obs, invert_se3, noise_amplitudes, projected_gravity
 from umi_wbc.train import terms
 from umi_wbc.train.config import EnvConfig
 
@@ -69,6 +69,9 @@ class WbcEnv(VecEnv):
         self.layout = ObsLayout(self.spec.joint_names, self.spec.default_joint_pos_rad,
                                 target_times_s=tuple(cfg.target_times_s), target_frame=cfg.target_frame)
         self._gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self._noise_amp = noise_amplitudes(self.layout, self.device)
+        self._reward_weights = torch.tensor([t.weight * self.dt for t in cfg.rewards.values()],
+                                            device=self.device).unsqueeze(-1)
         wp.init()  # device_from_torch needs the runtime up
         self._wp_device = wp.device_from_torch(self.device) if self.device.type == "cuda" else wp.get_device("cpu")
         if self._wp_device.is_cuda:
@@ -128,6 +131,7 @@ class WbcEnv(VecEnv):
         self.tcp_rot_hist = torch.zeros(2 * cfg.decimation, n, 3, 3, **f32)
         self._wp_pos_hist, self._wp_rot_hist = wp.from_torch(self.tcp_pos_hist), wp.from_torch(self.tcp_rot_hist)
         self._graph = None
+        self._fwd_graph, self._fwd_compiled = None, False
 
         # --- indices ------------------------------------------------------------------------------------
         m = self.model
@@ -154,8 +158,14 @@ class WbcEnv(VecEnv):
         self.kp_ratio = torch.ones(n, nj, **f32)
         self.kd_ratio = torch.ones(n, nj, **f32)
         self.err_ema = torch.tensor([1.0, 1.0], **f32)  # position (m), orientation (rad) for the curriculum
-        self.sigma_level = [0, 0]
-        self.nan_resets = 0
+        # The curriculum lives on the device (levels, sigmas, thresholds): stepping it never waits for the GPU.
+        cur = cfg.curriculum
+        self._sigma_level = torch.zeros(2, dtype=torch.long, device=self.device)
+        self._sigmas = [torch.tensor(cur.pos_sigmas_m2, **f32), torch.tensor(cur.orn_sigmas_rad, **f32)]
+        self._thresholds = [torch.tensor(cur.pos_thresholds_m, **f32), torch.tensor(cur.orn_thresholds_rad, **f32)]
+        self._nan_resets = torch.zeros((), dtype=torch.long, device=self.device)
+        self._eye4 = torch.eye(4, **f32)
+        self._base_start = torch.tensor(cfg.base_start_m, **f32)
         self._obs = None
         self.reset_all()
 
@@ -188,14 +198,26 @@ class WbcEnv(VecEnv):
             else:
                 self._substeps()
 
-    def _forward_positions(self, reset_ids: torch.Tensor | None = None) -> None:
-        """Positions and velocities of a state written from torch (resets, pushes); reset envs' TCP record
-        starts at their new pose."""
+    def _forward_positions(self, reset: torch.Tensor | None = None) -> None:
+        """Positions and velocities of a state written from torch (resets, pushes) for every world (step1 again
+        on an untouched world recomputes the same values); the TCP record of the envs in ``reset`` (a mask)
+        starts at their new pose. On a GPU, step1 is a CUDA graph too, so it costs no Python launches."""
         with wp.ScopedDevice(self._wp_device):
-            mjw.step1(self.m, self.d)
-        if reset_ids is not None and reset_ids.numel():
-            self.tcp_pos_hist[:, reset_ids] = self.site_xpos[reset_ids, self.tcp_site]
-            self.tcp_rot_hist[:, reset_ids] = self.site_xmat[reset_ids, self.tcp_site]
+            if self._fwd_graph is not None:
+                wp.capture_launch(self._fwd_graph)
+            elif self._wp_device.is_cuda and self._fwd_compiled:
+                with wp.ScopedCapture() as capture:  # records without executing: launch it below
+                    mjw.step1(self.m, self.d)
+                self._fwd_graph = capture.graph
+                wp.capture_launch(self._fwd_graph)
+            else:
+                mjw.step1(self.m, self.d)  # the first call compiles the kernels, outside any capture
+                self._fwd_compiled = True
+        if reset is not None:
+            m = reset.view(1, -1, 1)
+            self.tcp_pos_hist.copy_(torch.where(m, self.site_xpos[:, self.tcp_site].unsqueeze(0), self.tcp_pos_hist))
+            self.tcp_rot_hist.copy_(torch.where(m.unsqueeze(-1), self.site_xmat[:, self.tcp_site].unsqueeze(0),
+                                                self.tcp_rot_hist))
 
     # --- targets ---------------------------------------------------------------------------------------------
     def _targets_in_task(self, times_s: torch.Tensor) -> torch.Tensor:
@@ -221,7 +243,7 @@ class WbcEnv(VecEnv):
         args = (self.layout, self.qpos[:, 7:], self.qvel[:, 6:], base_quat, self.qvel[:, 3:6], tcp_delayed, base,
                 targets, self.action, self.default_q)
         clean = build_actor_obs(*args)
-        actor = add_noise(self.layout, clean, self._gen)
+        actor = add_noise(self.layout, clean, self._gen, self._noise_amp)
         rot = quat_to_mat(base_quat)
         lin_vel_body = (rot.transpose(-1, -2) @ self.qvel[:, 0:3].unsqueeze(-1)).squeeze(-1)
         privileged = torch.cat((lin_vel_body, self.kp_ratio, self.kd_ratio, self.geom_friction[:, self.dr_geoms[0], :1],
@@ -234,7 +256,6 @@ class WbcEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         cfg = self.cfg
-        n = self.num_envs
         self.last_action.copy_(self.action)
         self.action.copy_(torch.nan_to_num(actions.clamp(-100.0, 100.0)))
         self.action_hist[1:] = self.action_hist[:-1].clone()
@@ -262,8 +283,8 @@ class WbcEnv(VecEnv):
             hip_xy_m=self.xpos[:, self.thigh_bodies, :2], contact_force_n=contact_force, policy_dt_s=self.dt,
         )
         cur = cfg.curriculum
-        sigma_pos = cur.pos_sigmas_m2[self.sigma_level[0]]
-        sigma_orn = cur.orn_sigmas_rad[self.sigma_level[1]]
+        sigma_pos = self._sigmas[0][self._sigma_level[0]]
+        sigma_orn = self._sigmas[1][self._sigma_level[1]]
         values = {
             "pose_reaching": terms.pose_reaching(state, sigma_pos, sigma_orn),
             "joint_limit": terms.joint_limit(state, self.q_lo, self.q_hi, **cfg.rewards["joint_limit"].params),
@@ -277,20 +298,18 @@ class WbcEnv(VecEnv):
             "feet_under_hips": terms.feet_under_hips(state, **cfg.rewards["feet_under_hips"].params),
             "orientation": terms.orientation(state),
         }
-        reward = torch.zeros(n, device=self.device)
-        log = {}
-        for name, term in cfg.rewards.items():
-            r = values[name] * term.weight * self.dt
-            reward += r
-            log[f"/reward/{name}"] = r.mean()
-        reward = torch.clamp(reward, min=0.0)
+        # All terms in one stack: a few kernels for the weighted sum and the per-term means, not four per term.
+        weighted = torch.stack([values[name] for name in cfg.rewards]) * self._reward_weights  # (terms, N)
+        means = weighted.mean(-1)
+        log = {f"/reward/{name}": means[k] for k, name in enumerate(cfg.rewards)}
+        reward = torch.clamp(weighted.sum(0), min=0.0)
 
         # --- terminations ----------------------------------------------------------------------------------
         terminal = (contact_force[:, self.termination_mask] > cfg.termination_force_n).any(-1)
         # Per-env results of this step, for evaluation (umi wbc eval).
         self.step_pos_err_m, self.step_orn_err_rad, self.step_contact_force_n = pos_err, orn_err, contact_force
         finite = torch.isfinite(self.qpos).all(-1) & torch.isfinite(self.qvel).all(-1)
-        self.nan_resets += int((~finite).sum())
+        self._nan_resets += (~finite).sum()
         reward = torch.where(finite, reward, torch.zeros_like(reward))
         time_out = self.episode_length_buf >= self.max_episode_length
         dones = terminal | time_out | ~finite
@@ -298,16 +317,15 @@ class WbcEnv(VecEnv):
             (torch.nan_to_num(pos_err, nan=1.0).mean(), torch.nan_to_num(orn_err, nan=1.0).mean()))
         log.update({"/track/pos_err_m": pos_err.mean(), "/track/orn_err_rad": orn_err.mean(),
                     "/curriculum/sigma_pos_m2": sigma_pos, "/curriculum/sigma_orn_rad": sigma_orn,
-                    "/episode/terminated": terminal.float().mean(), "/episode/nan_resets": float(self.nan_resets)})
+                    "/episode/terminated": terminal.float().mean(), "/episode/nan_resets": self._nan_resets.float()})
 
         # --- perturbations (pushes, transports) and resets -----------------------------------------------
-        changed = self._perturb(t_now)
-        reset_ids = dones.nonzero(as_tuple=False).squeeze(-1)
-        if reset_ids.numel():
-            self._step_curriculum()
-            self._reset(reset_ids)
-        if reset_ids.numel() or changed:
-            self._forward_positions(reset_ids)
+        # Masks, not index lists, and no Python branch on a device value: nothing here waits for the GPU, so
+        # the CPU queues this step's work while the physics graph still runs.
+        self._perturb(t_now)
+        self._step_curriculum(dones.any())
+        self._reset(dones)
+        self._forward_positions(dones)
         self._obs = self._compute_obs()
         return self._obs, reward, dones, {"time_outs": time_out, "log": log}
 
@@ -319,98 +337,117 @@ class WbcEnv(VecEnv):
         return torch.randn(shape, generator=self._gen, device=self.device) * torch.as_tensor(std, device=self.device)
 
     def reset_all(self) -> None:
-        ids = torch.arange(self.num_envs, device=self.device)
-        self._reset(ids)
-        self._forward_positions(ids)
+        every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        self._reset(every)
+        self._forward_positions(every)
         self._obs = self._compute_obs()
 
-    def _reset(self, ids: torch.Tensor) -> None:
-        cfg, dr = self.cfg, self.cfg.randomisation
-        k = ids.numel()
-        nj = self.num_actions
-        qpos = self.home_qpos.repeat(k, 1)
-        qpos[:, 0:3] = torch.tensor(cfg.base_start_m, device=self.device)
+    def _reset(self, mask: torch.Tensor) -> None:
+        """Reset the envs in ``mask``: fresh draws for every env, kept where the mask is set (a few thousand
+        random numbers cost less than the GPU sync that selecting the envs would)."""
+        dr = self.cfg.randomisation
+        n, nj = self.num_envs, self.num_actions
+        m1 = mask.unsqueeze(-1)
+        qpos = self.home_qpos.repeat(n, 1)
+        qpos[:, 0:3] = self._base_start
         spread = (self.q_hi - self.q_lo) * dr.init_joint_range_frac
         if dr.enabled:
-            qpos[:, 0:2] += self._uniform((k, 2), -dr.init_xy_m, dr.init_xy_m)
-            qpos[:, 3:7] = quat_from_yaw(self._uniform((k,), -dr.init_yaw_rad, dr.init_yaw_rad))
-            qpos[:, 7:] += self._uniform((k, nj), -1.0, 1.0) * spread
+            qpos[:, 0:2] += self._uniform((n, 2), -dr.init_xy_m, dr.init_xy_m)
+            qpos[:, 3:7] = quat_from_yaw(self._uniform((n,), -dr.init_yaw_rad, dr.init_yaw_rad))
+            qpos[:, 7:] += self._uniform((n, nj), -1.0, 1.0) * spread
         qpos[:, 7:] = torch.clamp(qpos[:, 7:], self.q_lo, self.q_hi)
-        self.qpos[ids] = qpos
-        self.qvel[ids] = 0.0
-        self.episode_length_buf[ids] = 0
-        self.action[ids] = 0.0
-        self.last_action[ids] = 0.0
-        self.action_hist[:, ids] = 0.0
-        self.task_offset[ids] = torch.eye(4, device=self.device)
-        self.traj_id[ids] = torch.randint(0, len(self.traj), (k,), generator=self._gen, device=self.device)
-        for name in self._nominal:
-            getattr(self, name)[ids] = self._nominal[name][ids]
-        self.kp_ratio[ids] = 1.0
-        self.kd_ratio[ids] = 1.0
+        # In place: Warp holds these buffers.
+        self.qpos.copy_(torch.where(m1, qpos, self.qpos))
+        self.qvel.masked_fill_(m1, 0.0)
+        self.episode_length_buf.masked_fill_(mask, 0)
+        self.action.masked_fill_(m1, 0.0)
+        self.last_action.masked_fill_(m1, 0.0)
+        self.action_hist.masked_fill_(m1.unsqueeze(0), 0.0)
+        self.task_offset.copy_(torch.where(m1.unsqueeze(-1), self._eye4, self.task_offset))
+        new_traj = torch.randint(0, len(self.traj), (n,), generator=self._gen, device=self.device)
+        self.traj_id.copy_(torch.where(mask, new_traj, self.traj_id))
+        for name, nominal in self._nominal.items():
+            field = getattr(self, name)
+            field.copy_(torch.where(mask.view(-1, *(1,) * (field.dim() - 1)), nominal, field))
         if dr.enabled:
-            fr = self._uniform((k, 1), *dr.friction_range)
-            self.geom_friction[ids.unsqueeze(-1), self.dr_geoms, 0] = fr
+            # Reset envs are at their nominal values now: the draws are added to those.
+            fr = self._uniform((n, 1), *dr.friction_range)
+            self.geom_friction[:, self.dr_geoms, 0] = torch.where(m1, fr, self.geom_friction[:, self.dr_geoms, 0])
             nb = self.dr_bodies.numel()
-            self.body_mass[ids.unsqueeze(-1), self.dr_bodies] += self._uniform((k, nb), -dr.added_mass_kg,
-                                                                                dr.added_mass_kg)
-            self.body_ipos[ids.unsqueeze(-1), self.dr_bodies] += self._uniform((k, nb, 3), -dr.com_offset_m,
-                                                                                dr.com_offset_m)
-            self.kp_ratio[ids] = self._uniform((k, nj), *dr.kp_ratio)
-            self.kd_ratio[ids] = self._uniform((k, nj), *dr.kd_ratio)
-            self.dof_damping[ids, 6:] = self._uniform((k, nj), *dr.joint_damping)
-            self.dof_frictionloss[ids, 6:] = self._uniform((k, nj), *dr.joint_friction)
-        self.kp[ids] = self.kp_nominal * self.kp_ratio[ids]
-        self.kd[ids] = self.kd_nominal * self.kd_ratio[ids]
+            mass = self.body_mass[:, self.dr_bodies]
+            self.body_mass[:, self.dr_bodies] = torch.where(
+                m1, mass + self._uniform((n, nb), -dr.added_mass_kg, dr.added_mass_kg), mass)
+            ipos = self.body_ipos[:, self.dr_bodies]
+            self.body_ipos[:, self.dr_bodies] = torch.where(
+                m1.unsqueeze(-1), ipos + self._uniform((n, nb, 3), -dr.com_offset_m, dr.com_offset_m), ipos)
+            self.kp_ratio.copy_(torch.where(m1, self._uniform((n, nj), *dr.kp_ratio), self.kp_ratio))
+            self.kd_ratio.copy_(torch.where(m1, self._uniform((n, nj), *dr.kd_ratio), self.kd_ratio))
+            self.dof_damping[:, 6:] = torch.where(m1, self._uniform((n, nj), *dr.joint_damping),
+                                                  self.dof_damping[:, 6:])
+            self.dof_frictionloss[:, 6:] = torch.where(m1, self._uniform((n, nj), *dr.joint_friction),
+                                                       self.dof_frictionloss[:, 6:])
+        else:
+            self.kp_ratio.masked_fill_(m1, 1.0)
+            self.kd_ratio.masked_fill_(m1, 1.0)
+        self.kp.copy_(self.kp_nominal * self.kp_ratio)
+        self.kd.copy_(self.kd_nominal * self.kd_ratio)
 
-    def _perturb(self, t_now: torch.Tensor) -> bool:
+    def _perturb(self, t_now: torch.Tensor) -> None:
+        """Pushes and transports of the envs due (masks; every env draws, the due ones use the draw)."""
         dr = self.cfg.randomisation
         if not dr.enabled:
-            return False
-        changed = False
-        ids = self._due(dr.push_every_s) if dr.pushes else None
-        if ids is not None and ids.numel():
-            k = ids.numel()
-            self.qvel[ids, 0:2] += self._uniform((k, 2), -dr.push_linear_mps, dr.push_linear_mps)
-            w_world = torch.zeros(k, 3, device=self.device)
-            w_world[:, :] = self._uniform((k, 3), -dr.push_angular_radps, dr.push_angular_radps)
-            rot = quat_to_mat(self.qpos[ids, 3:7])
-            self.qvel[ids, 3:6] += (rot.transpose(-1, -2) @ w_world.unsqueeze(-1)).squeeze(-1)
-            changed = True
-        ids = self._due(dr.transport_every_s) if dr.transports else None
-        if ids is not None and ids.numel():
-            k = ids.numel()
+            return
+        n = self.num_envs
+        if dr.pushes:
+            due = self._due(dr.push_every_s).unsqueeze(-1)
+            self.qvel[:, 0:2] += torch.where(due, self._uniform((n, 2), -dr.push_linear_mps, dr.push_linear_mps),
+                                             0.0)
+            w_world = self._uniform((n, 3), -dr.push_angular_radps, dr.push_angular_radps)
+            rot = quat_to_mat(self.qpos[:, 3:7])
+            self.qvel[:, 3:6] += torch.where(due, (rot.transpose(-1, -2) @ w_world.unsqueeze(-1)).squeeze(-1), 0.0)
+        if dr.transports:
+            due = self._due(dr.transport_every_s).view(-1, 1, 1)
             # The robot appears moved by a random rigid motion about its base (an odometry jump): the targets
             # move by the inverse, so the task frame jumps while the physics goes on untouched.
-            d_pos = self._normal((k, 3), dr.transport_pos_std_m)
-            e = self._normal((k, 3), dr.transport_euler_std_rad)
+            d_pos = self._normal((n, 3), dr.transport_pos_std_m)
+            e = self._normal((n, 3), dr.transport_euler_std_rad)
             rot = quat_to_mat(quat_from_euler_xyz(e[:, 0], e[:, 1], e[:, 2]))
-            base = self.qpos[ids, 0:3]
+            base = self.qpos[:, 0:3]
             move = se3(rot, base + d_pos - (rot @ base.unsqueeze(-1)).squeeze(-1))
-            self.task_offset[ids] = invert_se3(move) @ self.task_offset[ids]
-        return changed
+            self.task_offset.copy_(torch.where(due, invert_se3(move) @ self.task_offset, self.task_offset))
 
     def _due(self, every_s: float) -> torch.Tensor:
-        """Envs whose episode has just completed another ``every_s`` (pushes, transports)."""
+        """Mask of the envs whose episode has just completed another ``every_s`` (pushes, transports)."""
         steps = self.episode_length_buf
         every = max(1, round(every_s / self.dt))
-        return ((steps % every == 0) & (steps > 0)).nonzero(as_tuple=False).squeeze(-1)
+        return (steps % every == 0) & (steps > 0)
+
+    @property
+    def sigma_level(self) -> list[int]:
+        """The curriculum's (position, orientation) levels (reading them waits for the GPU: logs, checkpoints)."""
+        return [int(v) for v in self._sigma_level.tolist()]
+
+    @property
+    def nan_resets(self) -> int:
+        return int(self._nan_resets)
 
     def curriculum_state(self) -> dict:
         """What a checkpoint must carry besides the networks for a resumed run to go on where it stopped."""
-        return {"sigma_level": list(self.sigma_level), "err_ema": self.err_ema.tolist()}
+        return {"sigma_level": self.sigma_level, "err_ema": self.err_ema.tolist()}
 
     def set_curriculum_state(self, state: dict) -> None:
-        self.sigma_level = [int(v) for v in state["sigma_level"]]
+        self._sigma_level = torch.tensor([int(v) for v in state["sigma_level"]], dtype=torch.long, device=self.device)
         self.err_ema = torch.tensor(state["err_ema"], dtype=torch.float32, device=self.device)
 
-    def _step_curriculum(self) -> None:
-        cur = self.cfg.curriculum
-        for axis, thresholds, sigmas in ((0, cur.pos_thresholds_m, cur.pos_sigmas_m2),
-                                         (1, cur.orn_thresholds_rad, cur.orn_sigmas_rad)):
-            level = self.sigma_level[axis]
-            if level + 1 < len(sigmas) and float(self.err_ema[axis]) < thresholds[level + 1]:
-                self.sigma_level[axis] = level + 1
+    def _step_curriculum(self, any_reset: torch.Tensor) -> None:
+        """One level up per axis when its error EMA is below the next level's threshold, at steps with a reset."""
+        levels = []
+        for axis in (0, 1):
+            level, top = self._sigma_level[axis], len(self._sigmas[axis]) - 1
+            nxt = (level + 1).clamp(max=top)
+            up = any_reset & (level < top) & (self.err_ema[axis] < self._thresholds[axis][nxt])
+            levels.append(torch.where(up, nxt, level))
+        self._sigma_level = torch.stack(levels)
 
 
 __all__ = ["WbcEnv"]
