@@ -1,7 +1,7 @@
 """The committed controller (services/wbc/controllers/default) evaluated on this CPU agrees with its GPU evaluation.
 
-The GPU numbers are the eval JSON committed beside the run that produced the controller (500 held-out tosses,
-MuJoCo Warp on CUDA). A few CPU episodes of the same evaluation (the first trajectories of the same held-out set,
+The GPU numbers are docs/results/wbc/eval_toss.json, a copy of the eval JSON of the run that produced the
+controller (500 held-out tosses, MuJoCo Warp on CUDA). A few CPU episodes of the same evaluation (the first trajectories of the same held-out set,
 MuJoCo Warp on the CPU) must land within the GPU run's episode-to-episode spread: a broken export, a layout
 drift or a CPU/GPU physics difference would move them out of it.
 """
@@ -17,7 +17,7 @@ from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
 from umi_wbc.train.eval import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
-GPU_EVAL = ROOT / "docs" / "results" / "wbc" / "h200_ours_100it" / "eval_toss.json"
+GPU_EVAL = ROOT / "docs" / "results" / "wbc" / "eval_toss.json"  # the default controller's GPU eval (500 episodes)
 EPISODES = 4
 
 

@@ -24,6 +24,11 @@ from pathlib import Path
 T0 = time.perf_counter()
 OUT = Path(os.environ.get("OUT", "/tmp/out"))
 WORK = Path("/tmp/wbc_job")
+# Warp's kernel cache: compiling MuJoCo Warp's kernels takes minutes on a fresh machine. The job leaves the cache
+# in $OUT (warp_cache.tgz, if it fits the 16 MiB a returned file may have); a later session carries it back in a
+# call of its own before the job's: mkdir -p /tmp/warpcache && tar xzf .dev/warpcache/warp_cache.tgz -C /tmp/warpcache
+WARP_CACHE = Path(os.environ.setdefault("WARP_CACHE_PATH", "/tmp/warpcache"))
+RETURNED_FILE_MAX_B = 16 * 2**20
 
 
 def log(msg: str) -> None:
@@ -38,6 +43,20 @@ def trajectories(kind: str, count: int, seed: int) -> Path:
         generate(kind, count=count, seed=seed).save(path)
         log(f"generated {path.name}")
     return path
+
+
+def save_warp_cache() -> None:
+    if not WARP_CACHE.is_dir():
+        return
+    path = OUT / "warp_cache.tgz"
+    with tarfile.open(path, "w:gz") as tar:
+        tar.add(WARP_CACHE, arcname=".")
+    size = path.stat().st_size
+    if size > RETURNED_FILE_MAX_B:
+        path.unlink()
+        log(f"warp kernel cache: {size / 2**20:.1f} MiB compressed, too large to return; not kept")
+    else:
+        log(f"warp kernel cache: {size / 2**20:.1f} MiB in warp_cache.tgz")
 
 
 def pack_run(run: Path, name: str) -> None:
@@ -172,5 +191,7 @@ if __name__ == "__main__":
     args = ARGS = p.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
+    log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")
     main(args) if args.job == "main" else ablate(args)
+    save_warp_cache()
     log("done")
