@@ -64,3 +64,13 @@ def test_compute_bench_reports_the_issue_keys():
     r = run_wbc_compute_bench(steps=20, core=None)
     assert r["compute_p99_ms"] > 0 and r["step_us"]["p50"] <= r["step_us"]["p99"]
     assert r["steps"] == 20 and set(r["step_us"]) == {"p50", "p99"}
+
+
+def test_the_scalar_pose_transform_equals_the_batched_one():
+    from umi_traj.rotations import quat_to_matrix
+    from umi_wbc.runtime import se3_from_pose, se3_np
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q, p = rng.normal(size=4), rng.normal(size=3)  # not normalised: both normalise
+        assert np.allclose(se3_from_pose(*q, *p), se3_np(quat_to_matrix(q), p), atol=1e-12)

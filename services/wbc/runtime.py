@@ -52,6 +52,16 @@ def se3_np(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return t
 
 
+def se3_from_pose(w: float, x: float, y: float, z: float, px: float, py: float, pz: float) -> np.ndarray:
+    """The 4x4 transform of one pose (quaternion normalised), in scalar arithmetic: on the control path, where
+    the batched numpy form costs ten times as much for a single pose."""
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return np.array(((1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y), px),
+                     (s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x), py),
+                     (s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y), pz),
+                     (0.0, 0.0, 0.0, 1.0)))
+
+
 def mat_to_quat_np(rot: np.ndarray) -> np.ndarray:
     q = np.empty(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, dtype=np.float64).reshape(9))

@@ -47,7 +47,7 @@ from umi_robots import load_spec
 from umi_traj.rotations import quat_angle, quat_to_matrix
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, load_controller
 from umi_wbc.obs import LayoutMismatch
-from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, se3_np
+from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, se3_from_pose, se3_np
 from umi_wbc.trajectory_buffer import TrajectoryBuffer, TrajectoryRejected, validate
 
 MODES = ("DAMP", "STAND_UP", "STAND", "TRACK", "HOLD")
@@ -108,7 +108,10 @@ class WbcService(Service):
         self._n_steps = 0
         self.cmd_pub = self.bus.publisher("joints/command")
         self.ee_pub = self.bus.publisher("ee/state")
-        self._cmd = msgs.JointCommand(joint_order_crc32=self.spec.joint_order_crc32)
+        n = self.spec.n_joints
+        self._cmd = msgs.JointCommand(joint_order_crc32=self.spec.joint_order_crc32, velocity_radps=[0.0] * n)
+        self._sent_kp = self._sent_kd = None  # the gains last written into self._cmd (the arrays themselves)
+        self._no_kp, self._damping_kd = np.zeros(n), np.asarray(self.spec.damping_kd, dtype=np.float64)
         self._ee = msgs.EEState()
         if cfg.trigger == "joints/state":
             self.trigger = threading.Event()
@@ -181,8 +184,6 @@ class WbcService(Service):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
         base = self._base_in_task()
         tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
-        if tcp is not None and state_ok:
-            self._publish_ee(tcp, js.gripper_width_m)
         self._take_trajectory(tcp, now_s, odom_ok and state_ok)
         if self.mode == "TRACK" and self.buffer.end_s < now_s:
             pos, quat, width = self.buffer.sample([self.buffer.end_s])
@@ -194,13 +195,15 @@ class WbcService(Service):
             self._stand(now_s)
         else:
             self._send_damping()
+        if tcp is not None and state_ok:
+            self._publish_ee(tcp, js.gripper_width_m)  # after the command: not on the control path
 
     def _base_in_task(self) -> np.ndarray | None:
         od = self.odom_sub.latest
         if od is None:
             return None
         p, o = od.base_in_task.position_m, od.base_in_task.orientation
-        return se3_np(quat_to_matrix(np.array([o.w, o.x, o.y, o.z])), np.array([p.x, p.y, p.z]))
+        return se3_from_pose(o.w, o.x, o.y, o.z, p.x, p.y, p.z)
 
     def _take_trajectory(self, tcp, now_s: float, inputs_ok: bool) -> None:
         with self._lock:
@@ -278,9 +281,8 @@ class WbcService(Service):
         self._send(Mode.MODE_POSITION, np.clip(target, self.rt.q_lo, self.rt.q_hi), self.kp, self.kd, 0.0)
 
     def _send_damping(self) -> None:
-        n = self.spec.n_joints
         # kp = 0 makes the position irrelevant to the executor; it is still a valid one (every command field is).
-        self._send(Mode.MODE_DAMPING, self.rt.default_q, np.zeros(n), np.asarray(self.spec.damping_kd), 0.0)
+        self._send(Mode.MODE_DAMPING, self.rt.default_q, self._no_kp, self._damping_kd, 0.0)
 
     def _send(self, mode, q_target, kp, kd, width: float) -> None:
         if not (np.isfinite(q_target).all() and np.isfinite(kp).all() and np.isfinite(kd).all()):
@@ -288,10 +290,10 @@ class WbcService(Service):
             return
         c = self._cmd
         c.mode = mode
-        c.position_rad[:] = q_target
-        c.velocity_radps[:] = np.zeros(len(q_target))
-        c.kp[:] = kp
-        c.kd[:] = kd
+        c.position_rad[:] = q_target.tolist()  # a list converts into the message 2-3x faster than an array
+        if kp is not self._sent_kp or kd is not self._sent_kd:  # the gains change with the mode, not per step
+            c.kp[:], c.kd[:] = kp.tolist(), kd.tolist()
+            self._sent_kp, self._sent_kd = kp, kd
         c.gripper_width_m = float(np.clip(width, *self.spec.gripper_width_range_m))
         self.cmd_pub.publish(c, stamp_ns=self._state_stamp_ns or now_ns())
         self.counts["commands"] += 1
