@@ -56,6 +56,8 @@ def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path
     assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the {kind}"
     assert s["tracked_s"] >= TRACK_S - 0.5
     _recording_complete(s)
+    # The WBC's part of the control path (state stamped -> command sent, from the recording) is a part of it.
+    assert 0.0 < s["wbc_side_p50_ms"] <= s["control_path_p99_ms"], (s["wbc_side_p50_ms"], s["control_path_p99_ms"])
     # The same trajectory offline: the training environment, full randomisation, 2 episodes on the CPU.
     generate(kind, count=1, seed=0, duration_s=TRACK_S).save(tmp_path / f"{kind}.npz")
     offline = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / f"{kind}.npz", episodes=2, episode_s=TRACK_S)

@@ -138,9 +138,11 @@ def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = COMPOSE_SIM
                                  overrides=[f"policy.generate.duration_s={seconds:g}"]).summary
                 if not ep["tracking_started"]:
                     raise RuntimeError(f"the WBC never tracked ({name}): {ep['events']}")
-                out[name] = {k: ep[k] for k in ("control_path_p50_ms", "control_path_p99_ms", "observer_path_p50_ms",
-                                                "observer_path_p99_ms", "jitter_p99_ms", "pos_err_cm", "fell")}
+                out[name] = {k: ep.get(k) for k in ("control_path_p50_ms", "control_path_p99_ms",
+                                                    "wbc_side_p50_ms", "wbc_side_p99_ms", "observer_path_p50_ms",
+                                                    "observer_path_p99_ms", "jitter_p99_ms", "pos_err_cm", "fell")}
                 # The WBC's own step time while it ran in the stack (its status): paced at 50 Hz, caches cold.
+                out[name]["in_stack_step_p50_us"] = ep["wbc"].get("step_p50_us", float("nan"))
                 out[name]["in_stack_step_p99_us"] = ep["wbc"].get("step_p99_us", float("nan"))
                 out[name]["sched_problems"] = [e for e in ep["events"] if "not applied" in e]
         finally:

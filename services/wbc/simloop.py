@@ -71,6 +71,7 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
     counts = dict.fromkeys(RECORDED, 0)
     chunks: list[tuple[int, msgs.EETrajectory]] = []
     truth: list[msgs.SimTruth] = []
+    wbc_side_ms: list[float] = []
     names: dict[str, str | None] = {}
     for rec in read_messages(path, truncated=truncated):
         if rec.topic not in names:
@@ -79,7 +80,14 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
         if name is None:
             continue
         counts[name] += 1
-        if name == "ee/trajectory":
+        if name == "joints/command":
+            h = rec.message.header
+            if rec.message.mode == msgs.JointCommand.MODE_POSITION and h.stamp_ns and h.sent_ns >= h.stamp_ns:
+                # The WBC stamps a command with the joint state it answers: stamp -> sent is the WBC's part of the
+                # control path (the state's delivery to it, its wake-up, its step), on the host clock both share
+                # in a one-host composition.
+                wbc_side_ms.append((h.sent_ns - h.stamp_ns) / 1e6)
+        elif name == "ee/trajectory":
             chunks.append((rec.log_time_ns, rec.message))
         elif name == "sim/truth" and (until_ns is None or rec.message.header.stamp_ns <= until_ns):
             truth.append(rec.message)
@@ -113,6 +121,9 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
         rows.append((t_s, *pos, *actual_p, float(np.linalg.norm(actual_p - pos)), float(quat_angle(quat, actual_q))))
     summary: dict = {"recording": str(path), "truncated": truncated[0], "messages": counts,
                      "fell": fell_at_s is not None, "tracked_s": 0.0}
+    if wbc_side_ms:
+        summary["wbc_side_p50_ms"], summary["wbc_side_p99_ms"] = (float(v) for v in np.percentile(wbc_side_ms,
+                                                                                                  [50, 99]))
     if not rows:
         summary.update(pos_err_cm=float("nan"), orn_err_deg=float("nan"))
         return Episode(summary, {}, path)
