@@ -4,9 +4,9 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# Extras the tests need: the simulator (MuJoCo, MuJoCo Warp on the CPU), the robot side (odometry's Socket.IO) and
-# WBC training (rsl-rl, trajectory importers).
-TEST_EXTRAS ?= dev,sim,robot,train
+# Extras the tests need: the simulator (MuJoCo, MuJoCo Warp on the CPU), the robot side (odometry's Socket.IO),
+# WBC training (rsl-rl, trajectory importers) and the diffusion policy's model (diffusers; no timm, see pyproject).
+TEST_EXTRAS ?= dev,sim,robot,train,policy
 # Debian packages for headless rendering of the wrist camera (EGL with Mesa's software rasteriser).
 APT_PACKAGES ?= libegl1 libegl-mesa0 libgl1-mesa-dri
 

@@ -1,1 +1,2 @@
-"""umi_policy: manipulation policies that publish ``ee/trajectory`` (replay today; the diffusion server: issue 6)."""
+"""umi_policy: manipulation policies that publish ``ee/trajectory`` (the replay policy; the UMI diffusion policy's
+model, whose server is issue 6)."""

@@ -80,6 +80,44 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) to unit quaternions with w >= 0 (the largest of the four candidates as the
+    pivot, so no division by a small number)."""
+    r = np.asarray(rot, dtype=np.float64)
+    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    # 4 q_i^2 for i = w, x, y, z from the diagonal; the off-diagonal sums and differences give the rest.
+    sq = np.stack((1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22), axis=-1)
+    d21, d02, d10 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
+    s10, s02, s21 = r[..., 1, 0] + r[..., 0, 1], r[..., 0, 2] + r[..., 2, 0], r[..., 2, 1] + r[..., 1, 2]
+    candidates = np.stack((
+        np.stack((sq[..., 0], d21, d02, d10), axis=-1),
+        np.stack((d21, sq[..., 1], s10, s02), axis=-1),
+        np.stack((d02, s10, sq[..., 2], s21), axis=-1),
+        np.stack((d10, s02, s21, sq[..., 3]), axis=-1),
+    ), axis=-2)  # row i = 4 q_i q (up to the sign of q_i)
+    best = np.argmax(sq, axis=-1)[..., None, None]
+    q = np.take_along_axis(candidates, np.broadcast_to(best, (*best.shape[:-2], 1, 4)), axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def rot6d_from_matrix(rot: np.ndarray) -> np.ndarray:
+    """6D rotation = the first two ROWS of the rotation matrix, flattened (UMI's and our WBC's convention;
+    umi_wbc.obs.rot6d is the torch form of the same)."""
+    r = np.asarray(rot, dtype=np.float64)
+    return r[..., :2, :].reshape(*r.shape[:-2], 6)
+
+
+def matrix_from_rot6d(d6: np.ndarray) -> np.ndarray:
+    """Back from 6D (any two non-parallel rows): Gram-Schmidt on the two rows, the third their cross product."""
+    d6 = np.asarray(d6, dtype=np.float64)
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    b1 = a1 / np.linalg.norm(a1, axis=-1, keepdims=True)
+    a2 = a2 - (b1 * a2).sum(-1, keepdims=True) * b1
+    b2 = a2 / np.linalg.norm(a2, axis=-1, keepdims=True)
+    return np.stack((b1, b2, np.cross(b1, b2)), axis=-2)
+
+
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (..., 3) by q (..., 4)."""
     return np.einsum("...ij,...j->...i", quat_to_matrix(q), np.asarray(v, dtype=np.float64))

@@ -1,0 +1,78 @@
+"""UMI's "relative" pose representation (facts/umi-formats.md), on numpy arrays.
+
+Poses are 4x4 homogeneous transforms of the TCP in the task frame. The observation history and the actions are
+expressed relative to the latest observed pose ``T_cur``: ``T_rel = inv(T_cur) @ T``; back to absolute:
+``T = T_cur @ T_rel``. An action (and a low-dim pose observation) is 10 values: position (3), 6D rotation (first
+two rows of the rotation matrix, 6), gripper width (1, metres).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from umi_traj.rotations import (
+    matrix_from_rot6d,
+    quat_from_matrix,
+    quat_from_rotvec,
+    quat_to_matrix,
+    rot6d_from_matrix,
+)
+
+ACTION_DIM = 10  # pos 3 + rot6d 6 + gripper width 1
+POS, ROT6D, WIDTH = slice(0, 3), slice(3, 9), slice(9, 10)
+
+
+def pose_matrix(pos_m: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """(..., 3) positions and (..., 3, 3) rotations -> (..., 4, 4)."""
+    pos_m, rot = np.asarray(pos_m, dtype=np.float64), np.asarray(rot, dtype=np.float64)
+    t = np.zeros((*pos_m.shape[:-1], 4, 4))
+    t[..., :3, :3] = rot
+    t[..., :3, 3] = pos_m
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def pose_from_rotvec(pos_m: np.ndarray, rotvec_rad: np.ndarray) -> np.ndarray:
+    """UMI's dataset poses (eef_pos, eef_rot_axis_angle) -> (..., 4, 4)."""
+    return pose_matrix(pos_m, quat_to_matrix(quat_from_rotvec(np.asarray(rotvec_rad, dtype=np.float64))))
+
+
+def pose_from_quat(pos_m: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    return pose_matrix(pos_m, quat_to_matrix(quat_wxyz))
+
+
+def inverse(t: np.ndarray) -> np.ndarray:
+    rot_t = np.swapaxes(t[..., :3, :3], -1, -2)
+    return pose_matrix(-(rot_t @ t[..., :3, 3:4])[..., 0], rot_t)
+
+
+def relative(t_cur: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """T relative to T_cur (T_cur (4, 4) or broadcastable against t (..., 4, 4))."""
+    return inverse(t_cur) @ t
+
+
+def absolute(t_cur: np.ndarray, t_rel: np.ndarray) -> np.ndarray:
+    return t_cur @ t_rel
+
+
+def to_pose9d(t: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) -> (..., 9): position and 6D rotation."""
+    return np.concatenate((t[..., :3, 3], rot6d_from_matrix(t[..., :3, :3])), axis=-1)
+
+
+def from_pose9d(p: np.ndarray) -> np.ndarray:
+    p = np.asarray(p, dtype=np.float64)
+    return pose_matrix(p[..., :3], matrix_from_rot6d(p[..., 3:9]))
+
+
+def to_action(t_rel: np.ndarray, gripper_width_m: np.ndarray) -> np.ndarray:
+    """Relative poses (..., 4, 4) and widths (...) -> actions (..., 10)."""
+    return np.concatenate((to_pose9d(t_rel), np.asarray(gripper_width_m, dtype=np.float64)[..., None]), axis=-1)
+
+
+def from_action(action: np.ndarray, t_cur: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Actions (..., 10) relative to T_cur -> absolute positions (..., 3), quaternions w, x, y, z (..., 4) and
+    gripper widths (...): what an ee/trajectory waypoint carries."""
+    action = np.asarray(action, dtype=np.float64)
+    t = absolute(t_cur, from_pose9d(action[..., :9]))
+    return t[..., :3, 3], quat_from_matrix(t[..., :3, :3]), action[..., 9]
