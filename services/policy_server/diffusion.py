@@ -57,6 +57,11 @@ class PolicyConfig:
     num_train_timesteps: int = 50
     num_inference_steps: int = 16
     beta_schedule: str = "squaredcos_cap_v2"
+    beta_start: float = 0.0001  # (unused by squaredcos_cap_v2; kept as a checkpoint states them)
+    beta_end: float = 0.02
+    clip_sample: bool = True
+    set_alpha_to_one: bool = True
+    steps_offset: int = 0
 
 
 def _timm_backbone(cfg: PolicyConfig) -> nn.Module:
@@ -134,9 +139,11 @@ class DiffusionPolicy(nn.Module):
         self.model = ConditionalUnet1D(cfg.action_dim, self.obs_encoder.output_dim, cfg.diffusion_step_embed_dim,
                                        cfg.down_dims, cfg.kernel_size, cfg.n_groups, cfg.cond_predict_scale)
         self.normalizer = Normalizer()
+        # Epsilon prediction only: the loss and UMI's checkpoints are written for it.
         self.noise_scheduler = DDIMScheduler(
-            num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule, clip_sample=True,
-            set_alpha_to_one=True, steps_offset=0, prediction_type="epsilon")
+            num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule, beta_start=cfg.beta_start,
+            beta_end=cfg.beta_end, clip_sample=cfg.clip_sample, set_alpha_to_one=cfg.set_alpha_to_one,
+            steps_offset=cfg.steps_offset, prediction_type="epsilon")
 
     def _condition(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.obs_encoder(self.normalizer.normalize_dict(obs))

@@ -73,10 +73,19 @@ class Normalizer(nn.Module):
     def normalize_dict(self, d: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return {k: self.normalize(k, v) for k, v in d.items()}
 
-    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
-        # The entries are made by fitting; loading creates them from the saved shapes first.
-        for name in {k.split(".")[1] for k in state_dict if k.startswith("params_dict.")}:
-            dim = state_dict[f"params_dict.{name}.scale"].shape[-1]
-            if name not in self.params_dict or self.params_dict[name]["scale"].shape[-1] != dim:
-                self.set_identity(name, dim)
-        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Entries are made by fitting; loading (also as part of a policy) first makes each saved entry, with the
+        # saved shapes, so that torch then fills it by name.
+        head = prefix + "params_dict."
+        for name in {k[len(head):].split(".")[0] for k in state_dict if k.startswith(head)}:
+            base = f"{head}{name}."
+            try:
+                stats = {k: torch.zeros_like(state_dict[f"{base}input_stats.{k}"]) for k in ("min", "max", "mean",
+                                                                                            "std")}
+                entry = {k: torch.zeros_like(state_dict[base + k]) for k in ("scale", "offset")}
+            except KeyError:
+                continue  # incomplete: torch reports the missing keys
+            self.params_dict[name] = nn.ParameterDict({
+                **{k: _param(v) for k, v in entry.items()},
+                "input_stats": nn.ParameterDict({k: _param(v) for k, v in stats.items()})})
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)

@@ -22,6 +22,7 @@ def main() -> None:
         bench_cmd,
         launch_cmd,  # noqa: F401
         odom_cmd,  # noqa: F401
+        policy_cmd,  # noqa: F401
         record_cmd,  # noqa: F401
         sim_cmd,  # noqa: F401
         simloop_cmd,  # noqa: F401
