@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from umi_traj.replay_buffer import UMI_FPS, ReplayBufferError, episode_bounds, open_replay_buffer
 from umi_traj.rotations import make_sign_continuous, quat_from_axis_angle, quat_from_rotvec, quat_mul
 from umi_traj.trajset import DEFAULT_RATE_HZ, TrajectoryFormatError, TrajectorySet, default_meta, resample
 
 OFFICIAL_RATE_HZ = 200.0  # the official pickles carry no usable time: their samples are at the physics rate
-UMI_FPS = 60000.0 / 1001.0  # GoPro "59.94 fps", the rate of every array in a UMI replay buffer
 # Official: the UMI table frame is turned -90 deg about z (euler XYZ (0, 0, -pi/2)) so that the demonstrator's
 # forward (+y of the tag frame) becomes the robot's forward (+x of the task frame).
 UMI_TO_TASK_YAW_RAD = -math.pi / 2
@@ -139,28 +139,10 @@ def import_umi_zarr(
     does); gripper width clipped at 0."""
     path = Path(path)
     try:
-        # The image arrays are JPEG-XL: without imagecodecs' codecs registered, zarr cannot open them.
-        from imagecodecs.numcodecs import register_codecs
-
-        register_codecs()
-        import zarr
-    except ImportError as exc:
-        raise TrajectoryImportError(
-            f"reading {path} needs zarr<3 and imagecodecs ({exc}): pip install -e '.[train]'"
-        ) from None
-    store = None
-    try:
-        store = zarr.ZipStore(str(path), mode="r") if path.is_file() else zarr.DirectoryStore(str(path))
-        root = zarr.open_group(store=store, mode="r")
-        episodes, columns = _read_replay_buffer(root, path, gripper)
-    except TrajectoryImportError:
-        raise
-    except Exception as exc:  # zarr/zipfile/numcodecs raise many kinds; the user needs the file and the reason
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise TrajectoryImportError(f"{path} is not a readable UMI dataset.zarr.zip ({reason})") from None
-    finally:
-        if store is not None and hasattr(store, "close"):
-            store.close()
+        with open_replay_buffer(path) as root:
+            episodes, columns = _read_replay_buffer(root, path, gripper)
+    except ReplayBufferError as exc:
+        raise TrajectoryImportError(str(exc)) from None
     pos_all, rotvec_all, width_all = columns
     q_yaw = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), UMI_TO_TASK_YAW_RAD)
     c, s = math.cos(UMI_TO_TASK_YAW_RAD), math.sin(UMI_TO_TASK_YAW_RAD)
@@ -183,22 +165,9 @@ def import_umi_zarr(
 
 
 def _read_replay_buffer(root: Any, path: Path, gripper: int) -> tuple[list[tuple[int, int]], tuple[np.ndarray, ...]]:
-    for group in ("data", "meta"):
-        if group not in root:
-            raise TrajectoryImportError(f"{path} is not a UMI replay buffer: it has no {group}/ group")
-    if "episode_ends" not in root["meta"]:
-        raise TrajectoryImportError(f"{path} is not a UMI replay buffer: it has no meta/episode_ends")
-    ends = np.asarray(root["meta"]["episode_ends"][:], dtype=np.int64)
-    if ends.ndim != 1 or len(ends) == 0 or np.any(np.diff(ends) <= 0) or ends[0] <= 0:
-        raise TrajectoryImportError(f"{path}: meta/episode_ends must increase strictly from > 0, got {ends[:6]}")
+    episodes = episode_bounds(root, path)
+    total = episodes[-1][1]
     data = root["data"]
-    total = int(ends[-1])
-    # Every data/ array is time-major with episode_ends[-1] rows (opening each also proves its codec is known).
-    for name in sorted(data.array_keys()):
-        if data[name].shape[0] != total:
-            raise TrajectoryImportError(
-                f"{path}: data/{name} has {data[name].shape[0]} rows but meta/episode_ends ends at {total}"
-            )
     keys = {f: f"robot{gripper}_{f}" for f in ("eef_pos", "eef_rot_axis_angle", "gripper_width")}
     for key in keys.values():
         if key not in data:
@@ -212,8 +181,7 @@ def _read_replay_buffer(root: Any, path: Path, gripper: int) -> tuple[list[tuple
             f"{path}: {keys['eef_pos']} {pos.shape} and {keys['eef_rot_axis_angle']} {rotvec.shape} must be "
             f"({total}, 3)"
         )
-    starts = np.concatenate(([0], ends[:-1]))
-    return list(zip(starts.tolist(), ends.tolist(), strict=True)), (pos, rotvec, width)
+    return episodes, (pos, rotvec, width)
 
 
 def _finish(trajectories: list, meta: dict[str, Any], path: Path) -> TrajectorySet:
