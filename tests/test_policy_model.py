@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, PolicyConfigError, make_ema
+from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, PolicyConfigError, ema_parameters, make_ema
 from umi_policy.normalizer import Normalizer
 from umi_policy.pose_repr import ROT6D, absolute, from_action, pose_from_rotvec, relative, to_action
 from umi_policy.unet import ConditionalUnet1D
@@ -122,7 +122,7 @@ def test_training_lowers_the_loss_and_sampling_is_reproducible():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        ema.step(policy.parameters())
+        ema.step(ema_parameters(policy))
     after = held_out_loss()
     print({"loss_before": first, "loss_after": after})
     assert after < 0.5 * first, (first, after)
@@ -134,7 +134,7 @@ def test_training_lowers_the_loss_and_sampling_is_reproducible():
     clone.load_state_dict(policy.state_dict())
     assert torch.allclose(clone.predict_action(obs, generator=torch.Generator().manual_seed(3)), a)
     # EMA weights differ from the trained ones (they lag) and are finite.
-    ema.copy_to(clone.parameters())
+    ema.copy_to(ema_parameters(clone))
     diffs = [float((p - q).abs().max()) for p, q in zip(clone.parameters(), policy.parameters(), strict=True)]
     assert max(diffs) > 0 and all(np.isfinite(diffs))
 

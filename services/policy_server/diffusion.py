@@ -173,9 +173,16 @@ class DiffusionPolicy(nn.Module):
         return self.normalizer.unnormalize("action", x)
 
 
+def ema_parameters(policy: DiffusionPolicy) -> list[nn.Parameter]:
+    """The weights an EMA follows: the networks' (the normaliser's constants are fitted, not trained), in module
+    order, which is the same for every policy of one configuration."""
+    return [p for name, p in policy.named_parameters() if not name.startswith("normalizer.")]
+
+
 def make_ema(policy: DiffusionPolicy):
-    """UMI's EMA of the weights (power 0.75, at most 0.9999, from the first step): diffusers' EMAModel."""
+    """UMI's EMA of the weights (power 0.75, at most 0.9999, from the first step): diffusers' EMAModel, over
+    ema_parameters(policy); step it and copy it with the same list."""
     from diffusers.training_utils import EMAModel
 
-    return EMAModel(policy.parameters(), decay=0.9999, min_decay=0.0, update_after_step=0, use_ema_warmup=True,
+    return EMAModel(ema_parameters(policy), decay=0.9999, min_decay=0.0, update_after_step=0, use_ema_warmup=True,
                     inv_gamma=1.0, power=0.75)

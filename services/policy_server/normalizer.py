@@ -77,7 +77,7 @@ class Normalizer(nn.Module):
         # Entries are made by fitting; loading (also as part of a policy) first makes each saved entry, with the
         # saved shapes, so that torch then fills it by name.
         head = prefix + "params_dict."
-        for name in {k[len(head):].split(".")[0] for k in state_dict if k.startswith(head)}:
+        for name in sorted({k[len(head):].split(".")[0] for k in state_dict if k.startswith(head)}):
             base = f"{head}{name}."
             try:
                 stats = {k: torch.zeros_like(state_dict[f"{base}input_stats.{k}"]) for k in ("min", "max", "mean",

@@ -222,3 +222,53 @@ def load_policy(path: str | Path, ema: bool = True, device: str | torch.device =
         raise CheckpointError(f"{ckpt.path}: its weights do not map onto this policy: missing {some(missing)}; "
                               f"unexpected {some(unexpected)}")
     return policy.to(device).eval()
+
+
+# --- writing (our own checkpoints, in the same format) -------------------------------------------------------
+def umi_config(cfg: PolicyConfig, *, down_sample_steps: int, task: str | None = None,
+               executed_steps: int | None = None, frequency_hz: float | None = None) -> dict:
+    """A config in the layout of UMI's train_diffusion_unet_timm workspace (the keys read_checkpoint reads),
+    plus what serving needs (the task's executed steps and rate, under ``serving``)."""
+    obs: dict = {}
+    for key in cfg.rgb_keys:
+        obs[key] = {"shape": [3, cfg.image_size_px, cfg.image_size_px], "horizon": cfg.n_obs_steps, "type": "rgb",
+                    "latency_steps": 0, "down_sample_steps": down_sample_steps}
+    for key, (dim, horizon) in cfg.low_dim_obs.items():
+        obs[key] = {"shape": [dim], "horizon": horizon, "type": "low_dim", "latency_steps": 0,
+                    "down_sample_steps": down_sample_steps}
+    shape_meta = {"obs": obs, "action": {"shape": [cfg.action_dim], "horizon": cfg.horizon,
+                                         "down_sample_steps": down_sample_steps, "rotation_rep": "rotation_6d"}}
+    return {
+        "name": "train_diffusion_unet_timm", "task_name": task or "custom", "shape_meta": shape_meta,
+        "serving": {"executed_steps": executed_steps, "frequency_hz": frequency_hz},
+        "policy": {
+            "shape_meta": shape_meta,
+            "noise_scheduler": {"num_train_timesteps": cfg.num_train_timesteps, "beta_start": cfg.beta_start,
+                                "beta_end": cfg.beta_end, "beta_schedule": cfg.beta_schedule,
+                                "clip_sample": cfg.clip_sample, "set_alpha_to_one": cfg.set_alpha_to_one,
+                                "steps_offset": cfg.steps_offset, "prediction_type": "epsilon"},
+            "obs_encoder": {"model_name": cfg.encoder, "global_pool": "", "feature_aggregation": None},
+            "num_inference_steps": cfg.num_inference_steps, "obs_as_global_cond": True,
+            "diffusion_step_embed_dim": cfg.diffusion_step_embed_dim, "down_dims": list(cfg.down_dims),
+            "kernel_size": cfg.kernel_size, "n_groups": cfg.n_groups, "cond_predict_scale": cfg.cond_predict_scale,
+        },
+    }
+
+
+def save_checkpoint(path: str | Path, policy: DiffusionPolicy, cfg: dict, ema_state: dict | None = None,
+                    optimizer: torch.optim.Optimizer | None = None) -> Path:
+    """UMI's payload ({"cfg", "state_dicts", "pickles"}) with plain pickle: read_checkpoint and UMI's own
+    tools read it."""
+    from omegaconf import OmegaConf
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state_dicts = {"model": policy.state_dict()}
+    if ema_state is not None:
+        state_dicts["ema_model"] = ema_state
+    if optimizer is not None:
+        state_dicts["optimizer"] = optimizer.state_dict()
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save({"cfg": OmegaConf.create(cfg), "state_dicts": state_dicts, "pickles": {}}, tmp)
+    tmp.replace(path)  # a reader never sees half a file
+    return path

@@ -26,11 +26,17 @@ class ReplayBufferError(ValueError):
     """Not a readable UMI replay buffer; the message names the file and what is wrong."""
 
 
+_codecs_registered = False
+
+
 def _zarr():
+    global _codecs_registered
     try:
         from imagecodecs.numcodecs import register_codecs
 
-        register_codecs()
+        if not _codecs_registered:  # a second registration warns once per codec
+            register_codecs()
+            _codecs_registered = True
         import zarr
     except ImportError as exc:
         raise ReplayBufferError(f"UMI datasets need zarr<3 and imagecodecs ({exc}): pip install -e '.[train]'") \

@@ -44,3 +44,63 @@ def inspect(
                   f"{summary['num_inference_steps']} DDIM steps, U-Net {summary['down_dims']}")
     console.print(f"parameters   encoder {p['obs_encoder'] / 1e6:.2f} M + U-Net {p['model'] / 1e6:.2f} M = "
                   f"{p['total'] / 1e6:.2f} M")
+
+
+@policy_app.command()
+def train(
+    dataset: Annotated[Path, typer.Argument(help="a UMI dataset.zarr.zip")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="run directory (latest.ckpt, metrics.jsonl)")] = Path(
+        "runs/policy"),
+    task: Annotated[str, typer.Option(help="horizons, output steps and rate from the paper's table: toss, push, cup")]
+    = "toss",
+    cameras: Annotated[str, typer.Option(help="camera keys, comma-separated; '' for a low-dim-only policy")]
+    = "camera0_rgb",
+    encoder: Annotated[str, typer.Option(help="timm model name of the camera encoder")] = (
+        "vit_base_patch16_clip_224.openai"),
+    encoder_weights: Annotated[Path | None, typer.Option(help="local pretrained weights (nothing is downloaded)")]
+    = None,
+    down_dims: Annotated[str, typer.Option(help="the U-Net's channels per level (UMI: 256,512,1024)")]
+    = "256,512,1024",
+    steps: Annotated[int, typer.Option(help="optimiser steps")] = 10000,
+    batch_size: int = 64,
+    lr: float = 3e-4,
+    device: Annotated[str, typer.Option(help="cuda:0 or cpu")] = "cuda:0",
+    minutes: Annotated[float | None, typer.Option(help="stop after this wall-clock time")] = None,
+    seed: int = 0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train the diffusion policy (UMI's recipe) and write a UMI-format checkpoint."""
+    try:
+        from umi_policy.diffusion import PolicyConfigError
+        from umi_policy.tasks import TASKS
+        from umi_policy.train import train as run_train
+        from umi_traj.replay_buffer import ReplayBufferError
+    except ImportError as exc:
+        fail(f"training the policy needs the policy extra, and timm for cameras (pip install -e '.[desktop]'): {exc}")
+    if task not in TASKS:
+        fail(f"unknown task {task!r}: use one of {', '.join(TASKS)}")
+    cams = tuple(c for c in cameras.split(",") if c)
+    try:
+        dims = tuple(int(d) for d in down_dims.split(","))
+    except ValueError:
+        fail(f"--down-dims {down_dims!r}: give integers separated by commas, e.g. 256,512,1024")
+    overrides = {"encoder": encoder, "encoder_weights": str(encoder_weights) if encoder_weights else None,
+                 "down_dims": dims}
+    try:
+        with console.status("training...") if not as_json else _nothing():
+            result = run_train(dataset, out, task=task, cameras=cams, steps=steps, batch_size=batch_size, lr=lr,
+                               device=device, seed=seed, max_wall_s=minutes * 60 if minutes else None,
+                               model_overrides=overrides)
+    except (PolicyConfigError, ReplayBufferError, ValueError) as exc:
+        fail(str(exc))
+    if as_json:
+        print(json.dumps(result))
+    else:
+        console.print(f"{result['steps']} steps in {result['wall_s']:.0f} s; validation loss "
+                      f"{result['final_val_loss']}; checkpoint {result['checkpoint']}")
+
+
+def _nothing():
+    import contextlib
+
+    return contextlib.nullcontext()

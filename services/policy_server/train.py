@@ -1,0 +1,127 @@
+"""`umi policy train`: the diffusion policy on a UMI dataset.zarr.zip, UMI's recipe (facts/umi-formats.md).
+
+AdamW 3e-4 (the camera encoders at a tenth), batch 64, the denoising loss, an EMA of the weights (power 0.75),
+cosine learning-rate decay after a warm-up; horizons and down-sampling from the task's settings (umi_policy.tasks).
+Episodes are split into train and validation by episode. Writes ``<out>/latest.ckpt`` (UMI's format: our
+checkpoint reader and `umi policy inspect` read it; the server will load it) and ``<out>/metrics.jsonl`` (one row
+per logged step: train loss, and validation loss at each evaluation).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+
+from umi_policy.dataset import LOW_DIM_KEYS, LOW_DIM_SIZES, UmiDataset, fit_normalizer
+from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, ema_parameters, make_ema
+from umi_policy.tasks import task as task_settings
+from umi_policy.umi_ckpt import save_checkpoint, umi_config
+from umi_traj.replay_buffer import UMI_FPS, episode_bounds, open_replay_buffer
+
+
+def _cosine(step: int, total: int, warmup: int) -> float:
+    if step < warmup:
+        return (step + 1) / warmup
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
+
+
+def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", cameras: tuple[str, ...] = ("camera0_rgb",),
+          low_dim_keys: tuple[str, ...] = LOW_DIM_KEYS, steps: int = 10000, batch_size: int = 64, lr: float = 3e-4,
+          encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = 0.1, eval_every: int = 500,
+          log_every: int = 50, device: str = "cpu", seed: int = 0, max_wall_s: float | None = None,
+          fps: float = UMI_FPS, model_overrides: dict | None = None, progress=None) -> dict:
+    settings = task_settings(task)
+    ds = settings.down_sample_steps(fps)
+    with open_replay_buffer(dataset) as root:
+        n_episodes = len(episode_bounds(root, dataset))
+        image_px = {int(root["data"][k].shape[1]) for k in cameras} if cameras else {224}
+    if len(image_px) != 1:
+        raise ValueError(f"the cameras {cameras} have different image sizes {sorted(image_px)}")
+    n_val = min(n_episodes - 1, max(0, round(val_episodes * n_episodes))) if val_episodes else 0
+    val_ids = list(range(n_episodes - n_val, n_episodes))
+    common = {"image_keys": tuple(cameras), "image_horizon": settings.image_horizon,
+              "proprio_horizon": settings.proprio_horizon, "output_steps": settings.output_steps,
+              "down_sample_steps": ds, "low_dim_keys": tuple(low_dim_keys)}
+    train_set = UmiDataset(dataset, episodes=list(range(n_episodes - n_val)), **common)
+    val_set = UmiDataset(dataset, episodes=val_ids, **common) if n_val else None
+
+    cfg = PolicyConfig(rgb_keys=tuple(cameras), n_obs_steps=settings.image_horizon,
+                       low_dim_obs={k: (LOW_DIM_SIZES[k], settings.proprio_horizon) for k in low_dim_keys},
+                       image_size_px=image_px.pop(), horizon=settings.output_steps, **(model_overrides or {}))
+    torch.manual_seed(seed)
+    policy = DiffusionPolicy(cfg)
+    fit_normalizer(policy.normalizer, train_set)
+    policy.to(device)
+    enc = [p for p in policy.obs_encoder.parameters() if p.requires_grad]
+    rest = [p for n, p in policy.named_parameters() if p.requires_grad and not n.startswith("obs_encoder.")]
+    opt = torch.optim.AdamW([{"params": rest, "lr": lr}, {"params": enc, "lr": lr * encoder_lr_scale}],
+                            betas=(0.95, 0.999), eps=1e-8, weight_decay=1e-6)
+    base_lrs = [g["lr"] for g in opt.param_groups]
+    ema = make_ema(policy)
+    gen = torch.Generator().manual_seed(seed)
+    loader = torch.utils.data.DataLoader(train_set, batch_size=batch_size, shuffle=True, drop_last=False,
+                                         generator=gen)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = umi_config(cfg, down_sample_steps=ds, task=task, executed_steps=settings.executed_steps,
+                      frequency_hz=settings.frequency_hz)
+    metrics = (out_dir / "metrics.jsonl").open("w")
+    t0, step, losses, val_loss = time.perf_counter(), 0, [], None
+
+    def validate() -> float | None:
+        if val_set is None:
+            return None
+        policy.eval()
+        g = torch.Generator().manual_seed(1234)  # the same noise each time: comparable across steps
+        total, count = 0.0, 0
+        with torch.no_grad():
+            for obs, action in torch.utils.data.DataLoader(val_set, batch_size=batch_size):
+                obs = {k: v.to(device) for k, v in obs.items()}
+                total += float(policy.compute_loss(obs, action.to(device), generator=g)) * len(action)
+                count += len(action)
+        policy.train()
+        return total / max(1, count)
+
+    stop = False
+    while not stop:
+        for obs, action in loader:
+            obs = {k: v.to(device) for k, v in obs.items()}
+            loss = policy.compute_loss(obs, action.to(device))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            scale = _cosine(step, steps, min(warmup_steps, max(1, steps // 10)))
+            for g, base in zip(opt.param_groups, base_lrs, strict=True):
+                g["lr"] = base * scale
+            opt.step()
+            ema.step(ema_parameters(policy))
+            losses.append(float(loss.detach()))
+            step += 1
+            if step % log_every == 0 or step == steps:
+                row = {"step": step, "wall_s": round(time.perf_counter() - t0, 2),
+                       "train_loss": sum(losses) / len(losses), "lr": opt.param_groups[0]["lr"]}
+                losses = []
+                if step % eval_every == 0 or step == steps:
+                    row["val_loss"] = val_loss = validate()
+                metrics.write(json.dumps(row) + "\n")
+                metrics.flush()
+                if progress is not None:
+                    progress(step, steps, row["train_loss"])
+            if step >= steps or (max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s):
+                stop = True
+                break
+    metrics.close()
+    final_val = validate()
+    ema_policy = DiffusionPolicy(cfg)
+    ema_policy.load_state_dict(policy.state_dict())
+    ema.copy_to(ema_parameters(ema_policy))
+    ckpt = save_checkpoint(out_dir / "latest.ckpt", policy.cpu(), meta, ema_policy.state_dict(), opt)
+    result = {"checkpoint": str(ckpt), "steps": step, "wall_s": time.perf_counter() - t0, "task": task,
+              "train_samples": len(train_set), "val_samples": len(val_set) if val_set else 0,
+              "episodes": n_episodes, "val_episodes": n_val, "down_sample_steps": ds,
+              "final_val_loss": final_val, "last_logged_val_loss": val_loss, "device": device}
+    (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
+    return result

@@ -1,0 +1,126 @@
+"""Policy data and training (issue 6, item 3, the parts done): samples from a UMI dataset.zarr.zip in UMI's
+relative representation, and `umi policy train` on the CPU writing a checkpoint that our loader reads.
+
+The dataset here is written with umi_traj.replay_buffer exactly as UMI lays one out (JPEG-XL frames): scripted
+reaches, each a minimum-jerk move of the gripper from a random start to a random goal, closing at the end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from umi_policy.dataset import UmiDataset
+from umi_policy.umi_ckpt import load_policy, read_checkpoint
+from umi_traj.replay_buffer import write_replay_buffer
+from umi_traj.rotations import quat_from_rotvec, quat_to_matrix
+
+IMAGE_PX = 16
+
+
+def reach_episodes(n: int = 8, frames: int = 90, seed: int = 0) -> list[dict[str, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0.0, 1.0, frames)
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5  # minimum jerk
+    episodes = []
+    for _ in range(n):
+        p0, p1 = rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.2, 0.2, 3)
+        r0, r1 = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+        pos = p0 + blend[:, None] * (p1 - p0)
+        rot = r0 + blend[:, None] * (r1 - r0)
+        width = np.where(s < 0.8, 0.08, 0.02)[:, None]
+        img = rng.integers(0, 255, size=(frames, IMAGE_PX, IMAGE_PX, 3), dtype=np.uint8)
+        start = np.repeat(np.concatenate((pos[0], rot[0]))[None], frames, axis=0)
+        episodes.append({"robot0_eef_pos": pos, "robot0_eef_rot_axis_angle": rot, "robot0_gripper_width": width,
+                         "robot0_demo_start_pose": start, "robot0_demo_end_pose": start, "camera0_rgb": img})
+    return episodes
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("umi") / "dataset.zarr.zip"
+    episodes = reach_episodes()
+    write_replay_buffer(path, episodes)
+    return path, episodes
+
+
+def test_samples_are_in_umis_relative_representation(dataset):
+    path, episodes = dataset
+    ds = UmiDataset(path, image_keys=("camera0_rgb",), image_horizon=2, proprio_horizon=4, output_steps=16,
+                    down_sample_steps=3)
+    assert len(ds) == sum(len(e["robot0_eef_pos"]) for e in episodes)
+    obs, action = ds[40]  # episode 0, frame 40
+    assert obs["robot0_eef_pos"].shape == (4, 3) and obs["robot0_eef_rot_axis_angle"].shape == (4, 6)
+    assert obs["camera0_rgb"].shape == (2, 3, IMAGE_PX, IMAGE_PX) and action.shape == (16, 10)
+    identity6 = torch.tensor([1.0, 0, 0, 0, 1, 0])
+    # The current (last) observation is the reference pose: zero position, identity rotation; so is action 0.
+    assert obs["robot0_eef_pos"][-1].abs().max() < 1e-6
+    assert torch.allclose(obs["robot0_eef_rot_axis_angle"][-1], identity6, atol=1e-6)
+    assert action[0, :3].abs().max() < 1e-6 and torch.allclose(action[0, 3:9], identity6, atol=1e-6)
+    # Action j is frame 40 + 3 j relative to frame 40: check one against the raw arrays.
+    e = episodes[0]
+
+    def pose(i):
+        t = np.eye(4)
+        t[:3, :3] = quat_to_matrix(quat_from_rotvec(e["robot0_eef_rot_axis_angle"][i]))
+        t[:3, 3] = e["robot0_eef_pos"][i]
+        return t
+
+    rel = np.linalg.inv(pose(40)) @ pose(40 + 3 * 5)
+    assert np.allclose(action[5, :3].numpy(), rel[:3, 3], atol=1e-5)
+    assert action[5, 9] == pytest.approx(float(e["robot0_gripper_width"][55, 0]))
+    # Observation k is frame 40 - 3 (3 - k); the image frames are the recorded ones (JPEG-XL near-lossless).
+    assert np.allclose(obs["robot0_eef_pos"][0].numpy(), (np.linalg.inv(pose(40)) @ pose(31))[:3, 3], atol=1e-5)
+    assert (obs["camera0_rgb"][1].permute(1, 2, 0).numpy() * 255 - e["camera0_rgb"][40]).__abs__().mean() < 8
+    # Clamped at the episode's ends; the start-relative rotation is the identity at the first frame.
+    first, _ = ds[0]
+    assert torch.allclose(first["robot0_eef_pos"], torch.zeros(4, 3), atol=1e-6)
+    assert torch.allclose(first["robot0_eef_rot_axis_angle_wrt_start"][-1], identity6, atol=1e-6)
+    _, last = ds[89]
+    assert torch.allclose(last[1:], last[:1].expand(15, 10), atol=1e-6)  # the episode ended: hold the last pose
+
+
+def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
+    from helpers import umi_cli
+
+    path, _ = dataset
+    out = umi_cli("policy", "train", str(path), "-o", str(tmp_path / "run"), "--task", "cup", "--cameras", "",
+                  "--down-dims", "32,64", "--steps", "120", "--batch-size", "32", "--lr", "1e-3", "--device", "cpu",
+                  "--json", timeout_s=600)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["steps"] == 120 and result["val_episodes"] == 1 and result["down_sample_steps"] == 12
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["train_loss"] > rows[-1]["train_loss"], (rows[0], rows[-1])
+    print({"first_train_loss": rows[0]["train_loss"], "last_train_loss": rows[-1]["train_loss"],
+           "val_loss": result["final_val_loss"]})
+    ckpt = read_checkpoint(result["checkpoint"])
+    assert ckpt.policy_cfg.horizon == 16 and ckpt.policy_cfg.low_dim_obs["robot0_eef_pos"] == (3, 2)  # cup
+    assert ckpt.cfg["serving"] == {"executed_steps": 8, "frequency_hz": 5.0}
+    policy = load_policy(result["checkpoint"])
+    ds = UmiDataset(path, image_keys=(), image_horizon=1, proprio_horizon=2, output_steps=16, down_sample_steps=12)
+    obs, _ = ds[10]
+    act = policy.predict_action({k: v[None] for k, v in obs.items()}, generator=torch.Generator().manual_seed(0))
+    assert act.shape == (1, 16, 10) and torch.isfinite(act).all()
+    bad = umi_cli("policy", "train", str(tmp_path / "none.zarr.zip"), "--cameras", "", "--device", "cpu",
+                  timeout_s=120)
+    assert bad.returncode != 0 and "does not exist" in bad.stderr
+
+
+def test_a_camera_policy_needs_timm_or_trains_with_it(dataset, tmp_path):
+    from umi_policy.diffusion import PolicyConfigError
+    from umi_policy.train import train
+
+    path, _ = dataset
+    try:
+        import timm  # noqa: F401
+    except Exception:
+        with pytest.raises(PolicyConfigError, match="needs timm"):
+            train(path, tmp_path / "run", task="cup", steps=2, device="cpu",
+                  model_overrides={"encoder": "resnet18", "down_dims": (32, 64)})
+        return
+    result = train(path, tmp_path / "run", task="cup", steps=2, batch_size=4, device="cpu",
+                   model_overrides={"encoder": "resnet18", "down_dims": (32, 64)})
+    assert read_checkpoint(result["checkpoint"]).policy_cfg.rgb_keys == ("camera0_rgb",)
