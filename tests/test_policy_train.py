@@ -124,3 +124,28 @@ def test_a_camera_policy_needs_timm_or_trains_with_it(dataset, tmp_path):
     result = train(path, tmp_path / "run", task="cup", steps=2, batch_size=4, device="cpu",
                    model_overrides={"encoder": "resnet18", "down_dims": (32, 64)})
     assert read_checkpoint(result["checkpoint"]).policy_cfg.rgb_keys == ("camera0_rgb",)
+
+
+def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path):
+    from helpers import umi_cli
+
+    from umi_traj.generators import generate
+    from umi_traj.replay_buffer import UMI_FPS, open_replay_buffer
+
+    out = umi_cli("policy", "demos", "-o", str(tmp_path / "demos.zarr.zip"), "--kind", "pick", "--count", "2",
+                  "--image-px", "32", "--duration", "2", timeout_s=300)
+    assert out.returncode == 0, out.stderr
+    with open_replay_buffer(tmp_path / "demos.zarr.zip") as root:
+        ends = root["meta"]["episode_ends"][:]
+        data = {k: root["data"][k][:] for k in root["data"].array_keys()}
+    n = int(np.floor(2.0 * UMI_FPS)) + 1
+    assert list(ends) == [n, 2 * n] and data["camera0_rgb"].shape == (2 * n, 32, 32, 3)
+    ts = generate("pick", count=2, seed=0, duration_s=2.0)
+    assert np.allclose(data["robot0_eef_pos"][:n], ts.sample(0, np.arange(n) / UMI_FPS).pos_m, atol=1e-6)
+    assert np.allclose(data["robot0_demo_start_pose"][n:, :3], data["robot0_eef_pos"][n], atol=1e-6)
+    # The camera moves with the gripper: the views change along the demonstration and differ from the start.
+    frames = data["camera0_rgb"][:n].astype(np.float32)
+    assert np.abs(frames[-1] - frames[0]).mean() > 5.0
+    assert frames.std() > 5.0  # not a blank image
+    bad = umi_cli("policy", "demos", "-o", str(tmp_path / "x.zarr.zip"), "--kind", "dance", timeout_s=120)
+    assert bad.returncode != 0 and "unknown kind" in bad.stderr

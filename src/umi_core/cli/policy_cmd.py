@@ -104,3 +104,35 @@ def _nothing():
     import contextlib
 
     return contextlib.nullcontext()
+
+
+@policy_app.command()
+def demos(
+    out: Annotated[Path, typer.Option("--out", "-o", help="the dataset.zarr.zip to write")],
+    kind: Annotated[str, typer.Option(help="toss, pick, push or reorient (umi traj generate's kinds)")] = "toss",
+    count: Annotated[int, typer.Option(help="demonstrations")] = 10,
+    seed: int = 0,
+    image_px: Annotated[int, typer.Option(help="square image size (UMI: 224)")] = 224,
+    duration: Annotated[float | None, typer.Option(help="seconds per demonstration (default: the motion's own)")]
+    = None,
+) -> None:
+    """Simulated demonstrations in UMI's dataset format: scripted motions seen from the wrist camera in our
+    scene (rendered headless), for running the policy pipeline end to end."""
+    from rich.progress import Progress
+
+    try:
+        from umi_policy.sim_demos import generate_demos
+    except ImportError as exc:
+        fail(f"rendering demonstrations needs the sim and train extras (pip install -e '.[sim,train]'): {exc}")
+    if kind not in ("toss", "pick", "push", "reorient"):
+        fail(f"unknown kind {kind!r}: use toss, pick, push or reorient")
+    if count < 1 or image_px < 8:
+        fail("--count must be at least 1 and --image-px at least 8")
+    with Progress(console=console, transient=True) as bar:
+        job = bar.add_task(f"rendering {count} {kind} demonstrations", total=count)
+        try:
+            path = generate_demos(kind, count, out, seed=seed, image_px=image_px, duration_s=duration,
+                                  progress=lambda done, _total: bar.update(job, completed=done))
+        except (ValueError, RuntimeError) as exc:
+            fail(str(exc).splitlines()[0])
+    console.print(f"wrote {count} demonstrations to {path}")
