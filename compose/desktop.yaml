@@ -14,8 +14,16 @@ network:
 
 netem: []
 
-# The policy servers are added by the policy-server issue; the recorder keeps what the desktop sees.
+# The diffusion policy server (wrist camera + ee/state -> ee/trajectory; its rate and chunking come from the
+# checkpoint's task settings); the recorder keeps what the desktop sees.
 services:
+  policy:
+    host: desktop
+    run: umi_policy.server:PolicyServer
+    restart: on-failure
+    params:
+      checkpoint: runs/policy/latest.ckpt   # `umi policy train`'s, or a UMI checkpoint (`umi policy inspect` it)
+      device: cuda:0                        # the CPU if CUDA is absent
   recorder:
     host: desktop
     run: umi_core.record:RecorderService

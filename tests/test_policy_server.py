@@ -1,0 +1,136 @@
+"""The diffusion policy server (issue 6, item 4, CPU part) in its own process, on real Zenoh: it serves a
+checkpoint trained by `umi policy train`, turns ee/state into absolute-time ee/trajectory chunks at the task's
+rate, announces itself (policy/info, liveliness) and stops sending when its input goes stale.
+
+A low-dim-only policy (the camera encoder needs timm, which this machine cannot import: see
+tests/test_policy_model.py), trained for a few steps on scripted reaches."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from helpers import child_env, free_port, wait_for
+from test_policy_train import reach_episodes
+
+from umi_core import msgs
+from umi_core.bus import Bus, zenoh_config
+from umi_core.streams import POLICY_TOKEN
+from umi_policy.train import train
+from umi_traj.replay_buffer import write_replay_buffer
+
+COMPOSE = """
+name: policytest
+robot: {robot}
+network:
+  hosts:
+    local: {{mode: peer, connect: ["tcp/127.0.0.1:{port}"], listen: ["tcp/127.0.0.1:0"]}}
+services:
+  policy: {{host: local, run: "umi_policy.server:PolicyServer", params: {{checkpoint: "{ckpt}", device: cpu}}}}
+"""
+P0 = (0.1, 0.0, 0.4)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    d = tmp_path_factory.mktemp("policy")
+    write_replay_buffer(d / "reach.zarr.zip", reach_episodes())
+    r = train(d / "reach.zarr.zip", d / "run", task="cup", cameras=(), steps=60, batch_size=32, lr=1e-3,
+              device="cpu", model_overrides={"down_dims": (32, 64)})
+    return r["checkpoint"]
+
+
+@pytest.fixture
+def server(checkpoint, tmp_path):
+    port = free_port()
+    robot = f"p{port}"
+    path = tmp_path / "compose.yaml"
+    path.write_text(COMPOSE.format(robot=robot, port=port, ckpt=checkpoint))
+    bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), robot=robot)
+    proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "policy"], env=child_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        yield bus, proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            out, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        sys.stderr.write(out or "")
+        bus.close()
+
+
+class EEPublisher:
+    """ee/state at 50 Hz, as the WBC publishes it, until stopped."""
+
+    def __init__(self, bus: Bus):
+        self.pub = bus.publisher("ee/state")
+        self.running = threading.Event()
+        self.running.set()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while self.running.is_set():
+            m = msgs.EEState(gripper_width_m=0.05)
+            m.tcp_in_task.position_m.x, m.tcp_in_task.position_m.y, m.tcp_in_task.position_m.z = P0
+            m.tcp_in_task.orientation.w = 1.0
+            self.pub.publish(m)
+            time.sleep(0.02)
+
+    def stop(self):
+        self.running.clear()
+        self.thread.join()
+
+
+def test_server_publishes_timed_chunks_announces_itself_and_stops_on_stale_input(server, checkpoint):
+    bus, proc = server
+    chunks: list[tuple[int, msgs.EETrajectory]] = []
+    infos: list[msgs.PolicyInfo] = []
+    bus.subscriber("ee/trajectory", lambda m: chunks.append((time.time_ns(), m)))
+    bus.subscriber("policy/info", infos.append, name="policy")
+    ee = EEPublisher(bus)
+    try:
+        wait_for(lambda: len(chunks) >= 4, 90.0, what="four trajectory chunks")
+    finally:
+        ee.stop()
+    for _received_ns, m in chunks:
+        assert m.policy_id == "policy"
+        t = np.array([w.time_ns for w in m.waypoints])
+        # cup: 5 Hz, 8 of 16 steps executed; action j is due at t_obs + j / 5 Hz; none already past when sent.
+        assert 2 <= len(t) <= 8 and np.allclose(np.diff(t), 0.2e9, atol=1e3)
+        assert t[0] >= m.header.stamp_ns and t[0] >= m.header.sent_ns - 1e6
+        pos = np.array([[w.tcp_in_task.position_m.x, w.tcp_in_task.position_m.y, w.tcp_in_task.position_m.z]
+                        for w in m.waypoints])
+        q = np.array([[w.tcp_in_task.orientation.w, w.tcp_in_task.orientation.x, w.tcp_in_task.orientation.y,
+                       w.tcp_in_task.orientation.z] for w in m.waypoints])
+        assert np.isfinite(pos).all() and np.linalg.norm(pos - P0, axis=-1).max() < 0.5  # relative to the TCP
+        assert np.allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-6)
+        assert all(0.0 <= w.gripper_width_m < 0.2 for w in m.waypoints)
+    gens = [m.generation for _, m in chunks]
+    assert gens == sorted(gens) and len(set(gens)) == len(gens)
+    rate_hz = (len(chunks) - 1) / ((chunks[-1][0] - chunks[0][0]) * 1e-9)
+    assert 2.0 < rate_hz < 8.0, rate_hz  # 5 Hz (coarse: a loaded CI machine)
+    # Stale input: no fresh ee/state, so every action would be late: nothing more is sent.
+    time.sleep(1.0)
+    n = len(chunks)
+    time.sleep(1.5)
+    assert len(chunks) == n
+    # Announced: policy/info with the checkpoint's hash and settings, ready after warm-up; a liveliness token.
+    wait_for(lambda: infos, 5.0, what="policy/info")
+    info = infos[-1]
+    with open(checkpoint, "rb") as f:
+        sha = hashlib.sha256(f.read()).hexdigest()
+    assert (info.name, info.checkpoint_sha256, info.task, info.ready) == ("policy", sha, "cup", True)
+    assert (info.frequency_hz, info.output_steps, info.executed_steps) == (5.0, 16, 8)
+    tokens = list(bus.session.liveliness().get(POLICY_TOKEN.format(name="*"), timeout=2.0))
+    assert any(str(r.ok.key_expr) == POLICY_TOKEN.format(name="policy") for r in tokens if r.ok is not None)
+    assert proc.poll() is None
