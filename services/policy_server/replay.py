@@ -30,6 +30,7 @@ from umi_core import msgs
 from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
+from umi_policy.announce import Announcement
 from umi_traj.generators import KINDS, generate
 from umi_traj.rotations import quat_conj, quat_mul
 from umi_traj.trajset import TrajectoryFormatError, TrajectorySet
@@ -89,6 +90,10 @@ class ReplayPolicy(Service):
         self._offset: tuple[np.ndarray, np.ndarray] | None = None  # (position, quaternion) of the rigid offset
         self.generation = 0
         self.done = False
+        # Announced like a learned policy server, so a robot can follow it by name and notice when it goes.
+        self.announcement = Announcement(self.bus, cfg.policy_id, msgs.PolicyInfo(
+            task="replay", frequency_hz=cfg.rate_hz, output_steps=round(cfg.horizon_s / cfg.waypoint_dt_s) + 1,
+            action_dt_s=cfg.waypoint_dt_s, ready=True))
 
     def _place(self, ee: msgs.EEState) -> None:
         p, o = ee.tcp_in_task.position_m, ee.tcp_in_task.orientation
@@ -99,6 +104,7 @@ class ReplayPolicy(Service):
 
     def step(self, tick: Tick) -> None:
         cfg = self.cfg
+        self.announcement.tick(now_ns() * 1e-9)
         if self.done:
             return
         now = now_ns()
@@ -134,6 +140,11 @@ class ReplayPolicy(Service):
             o = wp.tcp_in_task.orientation
             o.w, o.x, o.y, o.z = q
         self.pub.publish(msg, stamp_ns=now)
+
+    def teardown(self) -> None:
+        announcement = getattr(self, "announcement", None)
+        if announcement is not None:
+            announcement.close()
 
     def metrics(self) -> dict[str, float]:
         return {"chunks": float(self.generation), "done": float(self.done),

@@ -42,7 +42,7 @@ from umi_core import msgs
 from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
-from umi_core.streams import POLICY_TOKEN
+from umi_policy.announce import Announcement
 
 HISTORY_S = 3.0  # of ee/state and camera frames kept (longer than any observation window)
 
@@ -119,8 +119,6 @@ class PolicyServer(Service):
         if self.rgb_keys:
             self.bus.subscriber(cfg.camera, self._on_frame)
         self.pub = self.bus.publisher("ee/trajectory")
-        self.info_pub = self.bus.publisher("policy/info", name=self.name)
-        self._token = self.bus.session.liveliness().declare_token(POLICY_TOKEN.format(name=self.name))
         self._start_pose: np.ndarray | None = None
         self.generation = 0
         self.counts = {"inferences": 0, "skipped_no_input": 0, "stale_input": 0, "dropped_late_steps": 0,
@@ -128,7 +126,10 @@ class PolicyServer(Service):
         self.infer_ms: collections.deque = collections.deque(maxlen=200)
         self.ready = False
         self._warm_up()
-        self._last_info_s = 0.0
+        self.announcement = Announcement(self.bus, self.name, msgs.PolicyInfo(
+            checkpoint_sha256=self.sha256, task=self.task_name, frequency_hz=self.frequency_hz,
+            obs_horizon=pc.n_obs_steps, output_steps=pc.horizon, executed_steps=self.executed_steps,
+            action_dt_s=self.dt_s, ready=self.ready))
         # The loop runs at the task's rate (the runtime reads cfg.rate_hz after setup).
         self.cfg.rate_hz = self.frequency_hz
         self.event(f"serving {path.name} ({self.task_name}: {self.frequency_hz:g} Hz, {self.executed_steps} of "
@@ -249,10 +250,7 @@ class PolicyServer(Service):
     def step(self, tick: Tick) -> None:
         from umi_policy.pose_repr import from_action
 
-        now = now_ns()
-        if now * 1e-9 - self._last_info_s >= 1.0:
-            self._announce()
-            self._last_info_s = now * 1e-9
+        self.announcement.tick(now_ns() * 1e-9)
         got = self.observation()
         if got is None:
             self.counts["skipped_no_input"] += 1
@@ -276,17 +274,10 @@ class PolicyServer(Service):
             o.w, o.x, o.y, o.z = quat[j]
         self.pub.publish(msg, stamp_ns=t_obs)
 
-    def _announce(self) -> None:
-        pc = self.policy.cfg
-        self.info_pub.publish(msgs.PolicyInfo(
-            name=self.name, host=self.bus.host, checkpoint_sha256=self.sha256, task=self.task_name,
-            frequency_hz=self.frequency_hz, obs_horizon=pc.n_obs_steps, output_steps=pc.horizon,
-            executed_steps=self.executed_steps, action_dt_s=self.dt_s, ready=self.ready))
-
     def teardown(self) -> None:
-        token = getattr(self, "_token", None)
-        if token is not None:
-            token.undeclare()
+        announcement = getattr(self, "announcement", None)
+        if announcement is not None:
+            announcement.close()
 
     def metrics(self) -> dict[str, float]:
         out = {k: float(v) for k, v in self.counts.items()}

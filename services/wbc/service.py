@@ -15,6 +15,8 @@ Modes (the status's ``mode`` metric; every change is an event):
 
     DAMP --(joint states arrive)--> STAND_UP --(stand_up_s)--> STAND --(trajectory starting near the TCP)--> TRACK
     TRACK --(the trajectory ended: no chunk came in time)--> HOLD: the controller keeps the TCP at the last target
+    TRACK --(the followed policy server is lost: token gone or no chunk for policy_timeout_s)--> HOLD where the
+          target is, then the fallback server (fallback_policy) is followed if it is alive (umi_wbc.policy_select)
     TRACK, HOLD --(stale odometry or joint states, a non-finite action)--> STAND holding the last joint targets
     STAND, HOLD --(a new trajectory starting near the TCP)--> TRACK
     any mode --(inputs stale longer than damp_after_s)--> DAMP
@@ -47,6 +49,7 @@ from umi_robots import load_spec
 from umi_traj.rotations import quat_angle, quat_to_matrix
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, load_controller
 from umi_wbc.obs import LayoutMismatch
+from umi_wbc.policy_select import PolicySelector
 from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, se3_from_pose, se3_np
 from umi_wbc.trajectory_buffer import TrajectoryBuffer, TrajectoryRejected, validate
 
@@ -70,7 +73,11 @@ class WbcService(Service):
         state_timeout_s: float = 0.05
         odom_timeout_s: float = 0.2
         damp_after_s: float = 1.0
-        policy_id: str = Field("", description="accept trajectories of this policy only ('' = any)")
+        policy_id: str = Field("", description="follow this policy server only ('' = any); `umi policy use` "
+                               "changes it while running")
+        fallback_policy: str | None = Field(None, description="when the followed server is lost, follow this one")
+        policy_timeout_s: float = Field(1.0, gt=0.0, description="no chunk of the followed server for this long: "
+                                        "it is lost (the WBC holds)")
         trigger: Literal["joints/state", "clock"] = Field(
             "joints/state", description="step on every state_decimation-th joint state (fresh state, as in "
             "training, where the policy acts right after a physics step), or on this process's own clock")
@@ -95,6 +102,9 @@ class WbcService(Service):
         self.kd = np.asarray(controller.metadata["kd"])
         self.buffer = TrajectoryBuffer(cfg.smoothing_s)
         self._lock = threading.Lock()  # trajectories arrive on Zenoh's thread, the loop reads the buffer
+        self.selector = PolicySelector(self.bus, cfg.policy_id, cfg.fallback_policy, cfg.policy_timeout_s,
+                                       on_event=self.event)
+        self.bus.serve("wbc/policy", self.selector.request)
         self._pending: msgs.EETrajectory | None = None
         self.mode = "DAMP"
         self._mode_since_s = 0.0
@@ -130,7 +140,7 @@ class WbcService(Service):
             self.trigger.set()
 
     def _on_trajectory(self, msg: msgs.EETrajectory) -> None:
-        if self.cfg.policy_id and msg.policy_id != self.cfg.policy_id:
+        if not self.selector.accept(msg.policy_id):
             return
         with self._lock:
             self._pending = msg
@@ -185,6 +195,12 @@ class WbcService(Service):
         base = self._base_in_task()
         tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
         self._take_trajectory(tcp, now_s, odom_ok and state_ok)
+        if self.mode == "TRACK" and (why := self.selector.lost()) is not None:
+            # Hold where the target is now (not at the end of the last chunk: that may be a second away).
+            pos, quat, width = self.buffer.sample([now_s])
+            self.buffer.hold(now_s, pos[0], quat[0], float(width[0]))
+            fallback = self.selector.fail_over()
+            self._set_mode("HOLD", now_s, why + (f"; failover: following {fallback}" if fallback else ""))
         if self.mode == "TRACK" and self.buffer.end_s < now_s:
             pos, quat, width = self.buffer.sample([self.buffer.end_s])
             self.buffer.hold(now_s, pos[0], quat[0], float(width[0]))
@@ -314,4 +330,12 @@ class WbcService(Service):
         if self._n_steps:  # in the running service: forward kinematics + builder + network + clipping
             recent = self._step_us[:min(self._n_steps, len(self._step_us))]
             out["step_p50_us"], out["step_p99_us"] = (float(v) for v in np.percentile(recent, [50, 99]))
+        sel = self.selector
+        out.update(policy_losses=float(sel.losses), policy_failovers=float(sel.failovers),
+                   policy_swaps=float(sel.swaps), live_policies=float(len(sel.live)))
         return out
+
+    def teardown(self) -> None:
+        selector = getattr(self, "selector", None)
+        if selector is not None:
+            selector.close()

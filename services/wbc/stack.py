@@ -34,8 +34,8 @@ services:
          sched: {sched_sim}}}
   odom: {{host: local, run: "umi_odom.service:OdomService", params: {{source: sim, sim: {{latency_s: 0.01}}}}}}
   wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {wbc}, sched: {sched_wbc}}}
-  policy: {{host: local, run: "umi_policy.replay:ReplayPolicy", params: {policy}}}
-"""
+{policies}"""
+POLICY = '  {name}: {{host: local, run: "umi_policy.replay:ReplayPolicy", params: {params}}}\n'
 
 
 def actor_mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...] | None = None) -> torch.nn.Sequential:
@@ -64,19 +64,26 @@ def zero_controller(directory: Path, spec: RobotSpec | None = None, hidden: tupl
 
 
 class WbcStack:
-    """``with WbcStack(dir, wbc_params, policy_params) as s:`` s.bus, s.procs (name -> Popen), s.statuses."""
+    """``with WbcStack(dir, wbc_params, policy_params) as s:`` s.bus, s.procs (name -> Popen), s.statuses.
+
+    ``policy_params``: one replay policy (service "policy"); ``policies``: several, by service name."""
 
     def __init__(self, work_dir: Path, wbc_params: dict, policy_params: dict | None = None, *,
-                 sched: dict[str, dict] | None = None, camera_rate_hz: float = 0.0):
+                 policies: dict[str, dict] | None = None, sched: dict[str, dict] | None = None,
+                 camera_rate_hz: float = 0.0):
         self.port = free_port()
         self.robot = f"w{self.port}"
         self.path = Path(work_dir) / f"stack-{self.port}.yaml"
         sched = sched or {}
+        policies = dict(policies or {})
+        if policy_params is not None:
+            policies["policy"] = policy_params
         self.path.write_text(COMPOSE.format(robot=self.robot, port=self.port, wbc=json.dumps(wbc_params),
-                                            policy=json.dumps(policy_params or {}), camera_hz=camera_rate_hz,
-                                            sched_sim=json.dumps(sched.get("sim", {})),
-                                            sched_wbc=json.dumps(sched.get("wbc", {}))))
-        self.names = ["sim", "odom", "wbc"] + (["policy"] if policy_params is not None else [])
+                                            camera_hz=camera_rate_hz, sched_sim=json.dumps(sched.get("sim", {})),
+                                            sched_wbc=json.dumps(sched.get("wbc", {})),
+                                            policies="".join(POLICY.format(name=n, params=json.dumps(p))
+                                                             for n, p in policies.items())))
+        self.names = ["sim", "odom", "wbc", *policies]
         self.statuses: dict[str, list[msgs.ServiceStatus]] = {n: [] for n in self.names}
         self.logs: dict[str, str] = {}
 

@@ -5,7 +5,7 @@ from umi_msgs.v1.geometry_pb2 import Pose, Quaternion, Twist, Vector3
 from umi_msgs.v1.header_pb2 import Header
 from umi_msgs.v1.joints_pb2 import Imu, JointCommand, JointState
 from umi_msgs.v1.pose_pb2 import BasePose, EEState, EETrajectory, EEWaypoint
-from umi_msgs.v1.service_pb2 import ClockSample, PolicyInfo, ServiceStatus, StreamStats
+from umi_msgs.v1.service_pb2 import ClockSample, PolicyInfo, PolicySelect, PolicySelection, ServiceStatus, StreamStats
 from umi_msgs.v1.sim_pb2 import SimClock, SimPerturbation, SimPerturbationReply, SimStepRequest, SimTruth
 
 __all__ = [
@@ -21,6 +21,8 @@ __all__ = [
     "JointCommand",
     "JointState",
     "PolicyInfo",
+    "PolicySelect",
+    "PolicySelection",
     "Pose",
     "Quaternion",
     "ServiceStatus",

@@ -138,6 +138,8 @@ QUERYABLES: dict[str, Queryable] = {
                   "lockstep mode: advance the simulator by N physics steps, reply with the sim clock"),
         Queryable("sim/perturb", "umi/{robot}/sim/perturb", msgs.SimPerturbation, msgs.SimPerturbationReply,
                   "push the base, load the EE, change friction, teleport the base (tests and demos)"),
+        Queryable("wbc/policy", "umi/{robot}/wbc/policy", msgs.PolicySelect, msgs.PolicySelection,
+                  "select the policy server the WBC follows (umi policy use / status)"),
     )
 }
 

@@ -9,9 +9,10 @@ from typing import Annotated
 import typer
 
 from umi_core.cli import app
-from umi_core.cli.common import JsonOpt, console, fail
+from umi_core.cli.common import ComposeOpt, ConnectOpt, JsonOpt, console, fail, open_bus
 
-policy_app = typer.Typer(help="The diffusion policy: checkpoints.", no_args_is_help=True)
+policy_app = typer.Typer(help="Policy servers (list, use, status) and the diffusion policy (checkpoints, training).",
+                         no_args_is_help=True)
 app.add_typer(policy_app, name="policy")
 
 
@@ -136,3 +137,93 @@ def demos(
         except (ValueError, RuntimeError) as exc:
             fail(str(exc).splitlines()[0])
     console.print(f"wrote {count} demonstrations to {path}")
+
+
+RobotOpt = Annotated[str | None, typer.Option("--robot", "-r", help="robot id (default: the compose file's)")]
+
+
+@policy_app.command("list")
+def list_servers(
+    compose: ComposeOpt = None, connect: ConnectOpt = None, robot: RobotOpt = None,
+    wait: Annotated[float, typer.Option(help="seconds to collect announcements")] = 1.5,
+    as_json: JsonOpt = False,
+) -> None:
+    """The policy servers alive now (liveliness) with what they announce (policy/info)."""
+    import time
+
+    from rich.table import Table
+
+    from umi_core.streams import POLICY_TOKEN
+
+    bus = open_bus(compose, connect, robot=robot)
+    try:
+        infos: dict[str, object] = {}
+        bus.subscriber("policy/info", lambda m: infos.__setitem__(m.name, m), name="*")
+        prefix = POLICY_TOKEN.format(name="")
+        live = sorted(str(r.ok.key_expr)[len(prefix):] for r in
+                      bus.session.liveliness().get(POLICY_TOKEN.format(name="*"), timeout=wait) if r.ok is not None)
+        time.sleep(max(0.0, wait - 0.2))
+    finally:
+        bus.close()
+    rows = [{"name": n, **({"host": i.host, "task": i.task, "frequency_hz": i.frequency_hz,
+                           "output_steps": i.output_steps, "executed_steps": i.executed_steps, "ready": i.ready,
+                           "checkpoint_sha256": i.checkpoint_sha256} if (i := infos.get(n)) is not None else {})}
+            for n in live]
+    if as_json:
+        print(json.dumps(rows))
+        return
+    if not rows:
+        console.print("no policy server is alive")
+        return
+    table = Table("name", "host", "task", "Hz", "steps (out/exec)", "ready", "checkpoint")
+    for r in rows:
+        table.add_row(r["name"], r.get("host", "?"), r.get("task", "?"), f"{r.get('frequency_hz', 0):g}",
+                      f"{r.get('output_steps', '?')}/{r.get('executed_steps', '?')}", str(r.get("ready", "?")),
+                      (r.get("checkpoint_sha256") or "-")[:12])
+    console.print(table)
+
+
+def _select(name: str, compose, connect, robot):
+    from umi_core import msgs
+    from umi_core.bus import QueryError
+
+    bus = open_bus(compose, connect, robot=robot)
+    try:
+        return bus.call("wbc/policy", msgs.PolicySelect(name=name), timeout_s=5.0)
+    except QueryError as exc:
+        fail(f"{exc} (the WBC answers umi policy use/status)")
+    finally:
+        bus.close()
+
+
+def _selection_json(r) -> dict:
+    return {"selected": r.selected, "previous": r.previous, "accepted": r.accepted, "reason": r.reason,
+            "live": list(r.live), "fallback": r.fallback}
+
+
+@policy_app.command()
+def use(
+    name: Annotated[str, typer.Argument(help="the policy server to follow (umi policy list)")],
+    compose: ComposeOpt = None, connect: ConnectOpt = None, robot: RobotOpt = None, as_json: JsonOpt = False,
+) -> None:
+    """Make the robot's WBC follow this policy server from now on (its next chunk is blended in)."""
+    r = _select(name, compose, connect, robot)
+    if as_json:
+        print(json.dumps(_selection_json(r)))
+    if not r.accepted:
+        fail(r.reason)
+    if not as_json:
+        console.print(f"following {r.selected} (was {r.previous or 'any'})")
+
+
+@policy_app.command()
+def status(
+    compose: ComposeOpt = None, connect: ConnectOpt = None, robot: RobotOpt = None, as_json: JsonOpt = False,
+) -> None:
+    """Which policy server the robot follows, its fallback, and the servers alive."""
+    r = _select("", compose, connect, robot)
+    if as_json:
+        print(json.dumps(_selection_json(r)))
+        return
+    console.print(f"following {r.selected or 'any server'}; fallback {r.fallback or 'none'}; alive: "
+                  f"{', '.join(r.live) or 'none'}")

@@ -107,6 +107,30 @@ class PolicyInfo(_message.Message):
     ready: bool
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., name: _Optional[str] = ..., host: _Optional[str] = ..., checkpoint_sha256: _Optional[str] = ..., task: _Optional[str] = ..., frequency_hz: _Optional[float] = ..., obs_horizon: _Optional[int] = ..., output_steps: _Optional[int] = ..., executed_steps: _Optional[int] = ..., action_dt_s: _Optional[float] = ..., ready: _Optional[bool] = ...) -> None: ...
 
+class PolicySelect(_message.Message):
+    __slots__ = ("name",)
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    def __init__(self, name: _Optional[str] = ...) -> None: ...
+
+class PolicySelection(_message.Message):
+    __slots__ = ("header", "selected", "previous", "accepted", "reason", "live", "fallback")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SELECTED_FIELD_NUMBER: _ClassVar[int]
+    PREVIOUS_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTED_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    LIVE_FIELD_NUMBER: _ClassVar[int]
+    FALLBACK_FIELD_NUMBER: _ClassVar[int]
+    header: _header_pb2.Header
+    selected: str
+    previous: str
+    accepted: bool
+    reason: str
+    live: _containers.RepeatedScalarFieldContainer[str]
+    fallback: str
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., selected: _Optional[str] = ..., previous: _Optional[str] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., live: _Optional[_Iterable[str]] = ..., fallback: _Optional[str] = ...) -> None: ...
+
 class ClockSample(_message.Message):
     __slots__ = ("host", "receive_ns", "transmit_ns")
     HOST_FIELD_NUMBER: _ClassVar[int]
