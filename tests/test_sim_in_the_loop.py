@@ -135,3 +135,62 @@ def test_demo_json_keys_mcap_and_png(sim_compose, tmp_path):
     assert report["ok"] and report["fell"] is False and report["tracked_s"] >= 4.5
     assert Path(report["recording"]).exists() and Path(report["png"]).stat().st_size > 10_000
     assert launcher.read_state(_name(sim_compose)) is None, "the demo left the composition running"
+
+
+def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch):
+    """Two policy servers (replay policies "a" and "b" playing the same toss) in compose/sim.yaml: the WBC
+    follows a, `umi policy use b` swaps while tracking, `use a` swaps back, a's process is killed: the WBC holds
+    and fails over to b (its fallback). No fall, the tracking error stays bounded, and every selection event
+    is in the recording (the WBC's status)."""
+    from umi_core.record import read_messages
+
+    monkeypatch.setenv(launcher.STATE_DIR_ENV, str(tmp_path / "state"))
+
+    def edit(doc: dict) -> None:
+        a = doc["services"]["policy"]
+        a["params"]["policy_id"] = "a"
+        b = yaml.safe_load(yaml.safe_dump(a))
+        b["params"]["policy_id"] = "b"
+        doc["services"]["policy_b"] = b
+        doc["services"]["wbc"]["params"].update(policy_id="a", fallback_policy="b")
+
+    compose = isolated_copy(ROOT / "compose" / "sim.yaml", tmp_path, edit)
+    state: dict = {}
+
+    def use(name: str) -> None:
+        out = subprocess.run([*UMI, "policy", "use", name, "--compose", str(compose)], capture_output=True,
+                             text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+
+    def during(t_s: float, watch) -> bool:
+        mode = watch.metrics("wbc").get("mode")
+        if "b_at" not in state and t_s > 4.0 and mode == TRACK:
+            use("b")
+            state["b_at"] = t_s
+        elif "b_at" in state and "a_at" not in state and t_s > state["b_at"] + 3.0:
+            use("a")
+            state["a_at"] = t_s
+        elif "a_at" in state and "killed_at" not in state and t_s > state["a_at"] + 3.0:
+            pid = next(c["pid"] for c in launcher.read_state(_name(compose))["children"] if c["name"] == "policy")
+            os.kill(pid, signal.SIGKILL)
+            state["killed_at"] = t_s
+        return "killed_at" in state and t_s > state["killed_at"] + 4.0 or t_s > 30.0
+
+    ep = run_episode(compose, tmp_path / "rec", timeout_s=60.0, during=during,
+                     overrides=["policy.generate.duration_s=20", "policy_b.generate.duration_s=20"])
+    s = ep.summary
+    assert "killed_at" in state, (state, s["events"])
+    assert not s["fell"], s.get("fell_at_s")
+    assert s["wbc"]["policy_swaps"] == 2.0 and s["wbc"]["policy_failovers"] == 1.0, s["wbc"]
+    assert s["wbc"]["mode"] == TRACK  # following b to the end of its toss
+    # Bounded: after each swap and after the failover, the error stays at what this controller shows on the toss
+    # without any swap (its fast phase, 3-5 s in, reaches ~33 cm there; the slow rest stays under ~10 cm).
+    t, err = ep.series["time_s"], ep.series["pos_err_m"]
+    windows = {name: float(err[(t >= state[name]) & (t < state[name] + 2.0)].max()) for name in
+               ("b_at", "a_at", "killed_at")}
+    print(json.dumps({"pos_err_cm": s["pos_err_cm"], "window_max_m": windows, "state": state}))
+    assert windows["a_at"] < 0.12 and windows["killed_at"] < 0.12, windows  # slow part of the toss
+    assert windows["b_at"] < 0.45, windows  # during the toss's fast phase
+    events = {m.message.last_event for m in read_messages(ep.recording) if m.topic.endswith("/svc/wbc/status")}
+    assert {"policy selected: a -> b", "policy selected: b -> a"} <= events, events
+    assert any("policy server 'a'" in e and "failover: following b" in e for e in events), events
