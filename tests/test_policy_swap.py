@@ -9,28 +9,20 @@ import json
 import sys
 import time
 
-import numpy as np
 import pytest
 from helpers import umi_cli, wait_for
+from test_wbc_service import line_set
 
 from umi_robots import load_spec
-from umi_traj.trajset import TrajectorySet, default_meta
 from umi_wbc.stack import WbcStack, zero_controller
 
 TRACK, HOLD = 3.0, 4.0
 
 
-def slow_line(path, seconds: float = 40.0) -> None:
-    t = np.arange(0.0, seconds + 1e-9, 0.005)
-    pos = np.stack((np.zeros_like(t), np.zeros_like(t), 0.03 * t / seconds), axis=-1)
-    quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
-    TrajectorySet.from_trajectories([(t, pos, quat, np.full(len(t), 0.04))], default_meta("line", "test")).save(path)
-
-
 @pytest.fixture
 def stack(tmp_path):
     zero_controller(tmp_path / "ctrl", load_spec())
-    slow_line(tmp_path / "line.npz")
+    line_set(tmp_path / "line.npz", seconds=40.0)  # slow: still running when the test ends
     replay = {"trajectories": str(tmp_path / "line.npz"), "start_after_s": 2.0}
     wbc = {"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5, "policy_id": "a", "fallback_policy": "b",
            "policy_timeout_s": 1.0}
