@@ -25,7 +25,8 @@ umi_policy.tasks, or params):
 
 The server announces itself on ``policy/info`` (1 Hz; ``ready`` after a warm-up inference) and with a
 liveliness token ``umi/policy/<name>``: what `umi policy list` and the robot-side selection (next) read.
-Inference runs on ``device`` (CPU fallback when CUDA is absent); nothing on the robot side needs torch.
+Inference runs on ``device`` (CPU fallback when CUDA is absent), on a GPU by default as one CUDA graph of the
+whole sampling loop (``optimize``, umi_policy.fast), optionally in bf16; nothing on the robot side needs torch.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import collections
 import hashlib
 import threading
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -70,6 +72,9 @@ class PolicyServer(Service):
         input_timeout_s: float = Field(0.3, gt=0.0, le=5.0,
                                        description="no inference on an observation older than this")
         ema: bool = Field(True, description="the EMA weights (UMI deploys these)")
+        optimize: Literal["none", "cuda_graph"] = Field(
+            "cuda_graph", description="on a GPU, the sampling loop as one CUDA graph (umi_policy.fast)")
+        bf16: bool = Field(False, description="encoder and U-Net under bf16 autocast")
         seed: int = 0
 
     cfg: Config
@@ -133,7 +138,8 @@ class PolicyServer(Service):
         # The loop runs at the task's rate (the runtime reads cfg.rate_hz after setup).
         self.cfg.rate_hz = self.frequency_hz
         self.event(f"serving {path.name} ({self.task_name}: {self.frequency_hz:g} Hz, {self.executed_steps} of "
-                   f"{pc.horizon} steps) on {self.device}")
+                   f"{pc.horizon} steps) on {self.device}{' as a CUDA graph' if self.sampler.graph else ''}"
+                   f"{' in bf16' if self.cfg.bf16 else ''}")
 
     # --- inputs (Zenoh's threads: store only) ---------------------------------------------------------------
     def _local_ns(self, header: msgs.Header) -> int:
@@ -233,15 +239,22 @@ class PolicyServer(Service):
         t0 = time.perf_counter()
         with torch.inference_mode():
             batch = {k: torch.from_numpy(v).to(self.device) for k, v in obs.items()}
-            action = self.policy.predict_action(batch, generator=self.generator)[0].float().cpu().numpy()
+            action = self.sampler(batch, generator=self.generator)[0].float().cpu().numpy()
         self.infer_ms.append((time.perf_counter() - t0) * 1e3)
         return action
 
     def _warm_up(self) -> None:
+        import torch
+
+        from umi_policy.fast import Sampler
+
         pc = self.policy.cfg
         obs = {k: np.zeros((1, h, d), np.float32) for k, (d, h) in pc.low_dim_obs.items()}
         for key in self.rgb_keys:
             obs[key] = np.zeros((1, pc.n_obs_steps, 3, pc.image_size_px, pc.image_size_px), np.float32)
+        graph = self.cfg.optimize == "cuda_graph" and self.device.type == "cuda"
+        example = {k: torch.from_numpy(v).to(self.device) for k, v in obs.items()}
+        self.sampler = Sampler(self.policy, example, graph=graph, bf16=self.cfg.bf16)
         for _ in range(2):
             self._infer(obs)
         self.infer_ms.clear()

@@ -109,3 +109,60 @@ def wbc(
                           f"{st['control_path_p99_ms']:.2f}")
             table.add_row(f"period jitter, {name} (ms)", "", f"{st['jitter_p99_ms']:.2f}")
     console.print(table)
+
+
+@bench_app.command()
+def policy(
+    encoder: Annotated[str, typer.Option(help="timm encoder, or 'none' for a low-dim-only policy (a CPU check)")]
+    = "vit_base_patch16_clip_224.openai",
+    horizon: Annotated[int, typer.Option(help="action steps output (the toss task: 64)")] = 64,
+    down_dims: Annotated[str, typer.Option(help="the U-Net's channels per level (UMI: 256,512,1024)")]
+    = "256,512,1024",
+    device: Annotated[str | None, typer.Option(help="cuda:0 or cpu (default: a GPU if present)")] = None,
+    runs: Annotated[int, typer.Option(help="timed inferences per variant")] = 50,
+    e2e_seconds: Annotated[float, typer.Option(help="seconds of the end-to-end part (0: skip)")] = 10.0,
+    out: Annotated[Path | None, typer.Option(help="also write the JSON here (docs/results/policy/bench.json)")]
+    = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Diffusion-policy inference p50/p99, eager vs CUDA graph (fp32, bf16), side by side; and the end-to-end
+    observation -> trajectory latency through Zenoh with the policy server in its own process."""
+    try:
+        from umi_policy.bench import bench_policy, e2e_bench, inference_bench
+        from umi_policy.diffusion import PolicyConfigError
+    except ImportError as exc:
+        fail(f"the policy stack is not installed ({exc}): pip install -e '.[desktop]'")
+    try:
+        dims = tuple(int(d) for d in down_dims.split(","))
+    except ValueError:
+        fail(f"--down-dims {down_dims!r}: give integers separated by commas, e.g. 256,512,1024")
+    try:
+        model = bench_policy(encoder, horizon, dims, device=device)
+    except PolicyConfigError as exc:
+        fail(str(exc))
+    with console.status(f"timing {runs} inferences per variant on {next(model.parameters()).device}"):
+        result = inference_bench(model, runs=runs)
+    if e2e_seconds > 0:
+        with console.status(f"the policy server in its own process, {e2e_seconds:g} s"):
+            try:
+                result["e2e"] = e2e_bench(model, e2e_seconds)
+            except RuntimeError as exc:
+                fail(f"the end-to-end part failed: {exc}")
+    result["machine"] = platform.node()
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1))
+    if as_json:
+        print(json.dumps(result))
+        return
+    table = Table("variant", "p50 ms", "p99 ms", "speed-up (p50)",
+                  title=f"umi bench policy ({result['encoder'] or 'low-dim only'}, {result['frames']} frames, "
+                        f"{result['ddim_steps']} DDIM steps, {result['horizon']} steps, {result['device']})")
+    for name in ("eager_fp32", "eager_bf16", "graph_fp32", "graph_bf16"):
+        if name in result:
+            r = result[name]
+            table.add_row(name, f"{r['p50_ms']:.1f}", f"{r['p99_ms']:.1f}", f"{r['speedup_p50_vs_eager_fp32']:.2f}")
+    if "e2e" in result:
+        e = result["e2e"]
+        table.add_row("end to end (obs -> trajectory)", f"{e['e2e_p50_ms']:.1f}", f"{e['e2e_p99_ms']:.1f}", "")
+    console.print(table)
