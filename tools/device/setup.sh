@@ -7,5 +7,6 @@ ln -sfn "$PWD/robots" /tmp/umi/umi_robots
 ln -sfn "$PWD/services/sim" /tmp/umi/umi_sim
 ln -sfn "$PWD/services/odom" /tmp/umi/umi_odom
 ln -sfn "$PWD/services/wbc" /tmp/umi/umi_wbc
+ln -sfn "$PWD/services/policy_server" /tmp/umi/umi_policy
 export PYTHONPATH="${PYTHONPATH:+$PYTHONPATH:}$PWD/src:/tmp/umi"
 export MUJOCO_GL=glfw
