@@ -8,31 +8,22 @@ tests/test_policy_model.py), trained for a few steps on scripted reaches."""
 from __future__ import annotations
 
 import hashlib
-import subprocess
 import sys
 import threading
 import time
 
 import numpy as np
 import pytest
-from helpers import child_env, free_port, wait_for
+from helpers import wait_for
 from test_policy_train import reach_episodes
 
 from umi_core import msgs
-from umi_core.bus import Bus, zenoh_config
+from umi_core.bus import Bus
 from umi_core.streams import POLICY_TOKEN
+from umi_policy.bench import server_process
 from umi_policy.train import train
 from umi_traj.replay_buffer import write_replay_buffer
 
-COMPOSE = """
-name: policytest
-robot: {robot}
-network:
-  hosts:
-    local: {{mode: peer, connect: ["tcp/127.0.0.1:{port}"], listen: ["tcp/127.0.0.1:0"]}}
-services:
-  policy: {{host: local, run: "umi_policy.server:PolicyServer", params: {{checkpoint: "{ckpt}", device: cpu}}}}
-"""
 P0 = (0.1, 0.0, 0.4)
 
 
@@ -47,25 +38,10 @@ def checkpoint(tmp_path_factory):
 
 @pytest.fixture
 def server(checkpoint, tmp_path):
-    port = free_port()
-    robot = f"p{port}"
-    path = tmp_path / "compose.yaml"
-    path.write_text(COMPOSE.format(robot=robot, port=port, ckpt=checkpoint))
-    bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), robot=robot)
-    proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "policy"], env=child_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
+    logs: list[str] = []
+    with server_process(tmp_path, {"checkpoint": str(checkpoint), "device": "cpu"}, logs) as (bus, proc):
         yield bus, proc
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            out, _ = proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
-        sys.stderr.write(out or "")
-        bus.close()
+    sys.stderr.write("".join(logs))  # pytest shows the server's log for a failed test
 
 
 class EEPublisher:

@@ -13,12 +13,16 @@ the observation it answers (its header stamp): JPEG decode, history building, in
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -110,81 +114,102 @@ def inference_bench(policy: DiffusionPolicy, runs: int = 50, warmup: int = 3) ->
 
 
 COMPOSE = """
-name: policybench
+name: policyserver
 robot: {robot}
 network:
   hosts:
     local: {{mode: peer, connect: ["tcp/127.0.0.1:{port}"], listen: ["tcp/127.0.0.1:0"]}}
 services:
-  policy: {{host: local, run: "umi_policy.server:PolicyServer",
-            params: {{checkpoint: "{ckpt}", device: "{device}", task: toss, optimize: {optimize}}}}}
+  policy: {{host: local, run: "umi_policy.server:PolicyServer", params: {params}}}
 """
+
+
+@contextlib.contextmanager
+def server_process(work_dir: Path, params: dict, logs: list[str] | None = None) -> Iterator[tuple]:
+    """The policy server (service "policy") as its own process on loopback, meeting this process's router
+    session: yields (bus, process); stops it afterwards and appends its output to ``logs``."""
+    from umi_core.bench import free_port
+    from umi_core.bus import Bus, zenoh_config
+
+    port = free_port()
+    robot = f"p{port}"
+    path = Path(work_dir) / f"policy-{port}.yaml"
+    path.write_text(COMPOSE.format(robot=robot, port=port, params=json.dumps(params)))
+    bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), robot=robot)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("UMI_")} | {"PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "policy"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        yield bus, proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            out, _ = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        if logs is not None:
+            logs.append(out or "")
+        bus.close()
 
 
 def e2e_bench(policy: DiffusionPolicy, seconds: float = 10.0, optimize: str = "cuda_graph") -> dict:
     """The server as a process, fed frames and TCP states from here; latency of its chunks."""
-    import cv2
-
-    from umi_core import msgs
-    from umi_core.bench import free_port
-    from umi_core.bus import Bus, zenoh_config
-
     device = str(next(policy.parameters()).device)
+    logs: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = save_checkpoint(Path(tmp) / "bench.ckpt", policy.cpu(),
                                umi_config(policy.cfg, down_sample_steps=5, task="toss", executed_steps=40,
                                           frequency_hz=12.0))
         policy.to(device)
-        port = free_port()
-        robot = f"b{port}"
-        path = Path(tmp) / "compose.yaml"
-        path.write_text(COMPOSE.format(robot=robot, port=port, ckpt=ckpt, device=device, optimize=optimize))
-        bus = Bus(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]), robot=robot)
-        proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "policy"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        latencies: list[float] = []
-        statuses: list = []
-        stop = threading.Event()
-        try:
-            bus.subscriber("ee/trajectory", lambda m: latencies.append((time.time_ns() - m.header.stamp_ns) / 1e6))
-            bus.subscriber("svc/status", statuses.append, name="policy")
-            ee_pub, cam_pub = bus.publisher("ee/state"), bus.publisher("camera/wrist")
-            px = policy.cfg.image_size_px
-            ok, jpeg = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (px, px, 3), np.uint8))
-
-            def feed() -> None:
-                k = 0
-                while not stop.is_set():
-                    ee = msgs.EEState(gripper_width_m=0.05)
-                    ee.tcp_in_task.position_m.z = 0.4
-                    ee.tcp_in_task.orientation.w = 1.0
-                    ee_pub.publish(ee)
-                    if policy.cfg.rgb_keys and k % 2 == 0:  # frames at 25 Hz
-                        cam_pub.publish(msgs.CompressedImage(format="jpeg", data=jpeg.tobytes(), width_px=px,
-                                                             height_px=px))
-                    k += 1
-                    time.sleep(0.02)
-
-            threading.Thread(target=feed, daemon=True).start()
-            deadline = time.monotonic() + 300.0  # start-up: imports, the model, the warm-up (and the capture)
-            while not latencies and time.monotonic() < deadline and proc.poll() is None:
-                time.sleep(0.1)
-            if not latencies:
-                raise RuntimeError(f"the policy server sent no trajectory: {proc.stdout.read()[-2000:]}"
-                                   if proc.poll() is not None else "the policy server sent no trajectory in 300 s")
-            latencies.clear()
-            time.sleep(seconds)
-            got = list(latencies)
-        finally:
-            stop.set()
-            if proc.poll() is None:
-                proc.terminate()
-            try:
-                proc.communicate(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            bus.close()
-    server = dict(statuses[-1].metrics) if statuses else {}
-    return {"chunks": len(got), "chunks_per_s": len(got) / seconds, **{f"e2e_{k}": v for k, v in _pct(got).items()},
+        params = {"checkpoint": str(ckpt), "device": device, "task": "toss", "optimize": optimize}
+        with server_process(Path(tmp), params, logs) as (bus, proc):
+            got = _e2e_run(policy, bus, proc, seconds)
+    server = got.pop("server")
+    return {"chunks": len(got["latencies"]), "chunks_per_s": len(got["latencies"]) / seconds,
+            **{f"e2e_{k}": v for k, v in _pct(got["latencies"]).items()},
             "server_infer_p50_ms": server.get("infer_p50_ms"), "server_infer_p99_ms": server.get("infer_p99_ms"),
             "optimize": optimize if device.startswith("cuda") else "none"}
+
+
+def _e2e_run(policy: DiffusionPolicy, bus, proc, seconds: float) -> dict:
+    """Feed the running server from here (JPEG frames at 25 Hz, ee/state at 50 Hz) and time its chunks."""
+    import cv2
+
+    from umi_core import msgs
+
+    latencies: list[float] = []
+    statuses: list = []
+    stop = threading.Event()
+    bus.subscriber("ee/trajectory", lambda m: latencies.append((time.time_ns() - m.header.stamp_ns) / 1e6))
+    bus.subscriber("svc/status", statuses.append, name="policy")
+    ee_pub, cam_pub = bus.publisher("ee/state"), bus.publisher("camera/wrist")
+    px = policy.cfg.image_size_px
+    _, jpeg = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (px, px, 3), np.uint8))
+
+    def feed() -> None:
+        k = 0
+        while not stop.is_set():
+            ee = msgs.EEState(gripper_width_m=0.05)
+            ee.tcp_in_task.position_m.z = 0.4
+            ee.tcp_in_task.orientation.w = 1.0
+            ee_pub.publish(ee)
+            if policy.cfg.rgb_keys and k % 2 == 0:  # frames at 25 Hz
+                cam_pub.publish(msgs.CompressedImage(format="jpeg", data=jpeg.tobytes(), width_px=px, height_px=px))
+            k += 1
+            time.sleep(0.02)
+
+    threading.Thread(target=feed, daemon=True).start()
+    try:
+        deadline = time.monotonic() + 300.0  # start-up: imports, the model, the warm-up (and the capture)
+        while not latencies and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        if not latencies:
+            raise RuntimeError("the policy server " + ("exited" if proc.poll() is not None else
+                                                       "sent no trajectory in 300 s"))
+        latencies.clear()
+        time.sleep(seconds)
+        return {"latencies": list(latencies), "server": dict(statuses[-1].metrics) if statuses else {}}
+    finally:
+        stop.set()

@@ -28,9 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from umi_policy.pose_repr import ROT6D, pose_from_rotvec, relative, to_action
+from umi_policy.pose_repr import ROT6D, low_dim_obs, pose_from_rotvec, relative, to_action
 from umi_traj.replay_buffer import ReplayBufferError, episode_bounds, open_replay_buffer
-from umi_traj.rotations import rot6d_from_matrix
 
 LOW_DIM_KEYS = ("robot0_eef_pos", "robot0_eef_rot_axis_angle", "robot0_gripper_width",
                 "robot0_eef_rot_axis_angle_wrt_start")
@@ -83,16 +82,9 @@ class UmiDataset(torch.utils.data.Dataset):
         return np.clip(idx, lo, hi - 1)
 
     def low_dim(self, i: int, lo: int, hi: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        obs_idx = self._frames(i, lo, hi, self.proprio_horizon, forward=False)
+        obs_idx = self._frames(i, lo, hi, self.proprio_horizon, forward=False)  # the last one is i itself
         t_cur = self.pose[i]
-        rel = relative(t_cur, self.pose[obs_idx])
-        obs = {
-            "robot0_eef_pos": rel[:, :3, 3],
-            "robot0_eef_rot_axis_angle": rot6d_from_matrix(rel[:, :3, :3]),
-            "robot0_gripper_width": self.width[obs_idx],
-            "robot0_eef_rot_axis_angle_wrt_start":
-                rot6d_from_matrix(relative(self.start_pose[i], self.pose[obs_idx])[:, :3, :3]),
-        }
+        obs = low_dim_obs(self.pose[obs_idx], self.width[obs_idx, 0], self.start_pose[i])
         act_idx = self._frames(i, lo, hi, self.output_steps, forward=True)
         action = to_action(relative(t_cur, self.pose[act_idx]), self.width[act_idx, 0])
         return {k: obs[k] for k in self.low_dim_keys}, action

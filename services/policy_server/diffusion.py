@@ -14,6 +14,7 @@ Weights are never downloaded: ``encoder_weights`` is a local file (timm's safete
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -160,17 +161,36 @@ class DiffusionPolicy(nn.Module):
         noisy = self.noise_scheduler.add_noise(x0, noise, t)
         return F.mse_loss(self.model(noisy, t, cond), noise)
 
+    def timesteps(self, device: torch.device) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The DDIM steps as (host, device) timestep pairs: the scheduler indexes its host tables with the
+        first, the U-Net takes the second (made beforehand, so that no copy happens inside a CUDA graph)."""
+        self.noise_scheduler.set_timesteps(self.cfg.num_inference_steps)
+        return [(t, t.to(device)) for t in self.noise_scheduler.timesteps]
+
+    def denoise(self, obs: dict[str, torch.Tensor], noise: torch.Tensor,
+                steps: list[tuple[torch.Tensor, torch.Tensor]] | None = None, bf16: bool = False) -> torch.Tensor:
+        """The sampling loop from ``noise`` (B, horizon, action_dim): the condition, every U-Net call and DDIM
+        step, the unnormalisation (eager here; umi_policy.fast records it as a CUDA graph). ``bf16``: encoder and
+        U-Net under bf16 autocast, the scheduler's arithmetic in fp32."""
+        steps = steps if steps is not None else self.timesteps(noise.device)
+        autocast = (torch.autocast(noise.device.type, dtype=torch.bfloat16) if bf16
+                    else contextlib.nullcontext())
+        with autocast:
+            cond = self._condition(obs)
+        x = noise
+        for t_host, t_dev in steps:
+            with autocast:
+                eps = self.model(x, t_dev, cond)
+            x = self.noise_scheduler.step(eps.float(), t_host, x).prev_sample
+        return self.normalizer.unnormalize("action", x)
+
     @torch.no_grad()
     def predict_action(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
         """(B, horizon, action_dim) actions, unnormalised (relative poses and widths, umi_policy.pose_repr)."""
-        cond = self._condition(obs)
-        x = torch.randn((cond.shape[0], self.cfg.horizon, self.cfg.action_dim), generator=generator,
-                        device=cond.device, dtype=cond.dtype)
-        sched = self.noise_scheduler
-        sched.set_timesteps(self.cfg.num_inference_steps, device=cond.device)
-        for t in sched.timesteps:
-            x = sched.step(self.model(x, t, cond), t, x, generator=generator).prev_sample
-        return self.normalizer.unnormalize("action", x)
+        first = next(iter(obs.values()))
+        noise = torch.randn((first.shape[0], self.cfg.horizon, self.cfg.action_dim), generator=generator,
+                            device=first.device)
+        return self.denoise(obs, noise)
 
 
 def ema_parameters(policy: DiffusionPolicy) -> list[nn.Parameter]:

@@ -12,15 +12,9 @@ happen during a capture).
 
 from __future__ import annotations
 
-import contextlib
-
 import torch
 
 from umi_policy.diffusion import DiffusionPolicy
-
-
-def _autocast(device: torch.device, bf16: bool):
-    return torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
 
 
 class Sampler:
@@ -34,10 +28,7 @@ class Sampler:
         if graph and self.device.type != "cuda":
             raise ValueError("a CUDA graph needs the policy on a CUDA device")
         self.graph, self.bf16 = graph, bf16
-        sched = policy.noise_scheduler
-        sched.set_timesteps(policy.cfg.num_inference_steps)  # host timesteps: the scheduler indexes with them
-        self._t_host = list(sched.timesteps)
-        self._t_dev = [t.to(self.device) for t in self._t_host]  # the U-Net's, on the device before capture
+        self._steps = policy.timesteps(self.device)  # on the device before any capture
         batch = next(iter(example_obs.values())).shape[0]
         self._noise_shape = (batch, policy.cfg.horizon, policy.cfg.action_dim)
         if graph:
@@ -54,15 +45,7 @@ class Sampler:
                 self._out = self._loop(self._obs, self._noise)
 
     def _loop(self, obs: dict[str, torch.Tensor], noise: torch.Tensor) -> torch.Tensor:
-        p = self.policy
-        with _autocast(self.device, self.bf16):
-            cond = p._condition(obs)
-        x = noise
-        for t_host, t_dev in zip(self._t_host, self._t_dev, strict=True):
-            with _autocast(self.device, self.bf16):
-                eps = p.model(x, t_dev, cond)
-            x = p.noise_scheduler.step(eps.float(), t_host, x).prev_sample
-        return p.normalizer.unnormalize("action", x)
+        return self.policy.denoise(obs, noise, self._steps, self.bf16)
 
     def __call__(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
         noise = torch.randn(self._noise_shape, generator=generator, device=self.device)

@@ -76,3 +76,16 @@ def from_action(action: np.ndarray, t_cur: np.ndarray) -> tuple[np.ndarray, np.n
     action = np.asarray(action, dtype=np.float64)
     t = absolute(t_cur, from_pose9d(action[..., :9]))
     return t[..., :3, 3], quat_from_matrix(t[..., :3, :3]), action[..., 9]
+
+
+def low_dim_obs(poses: np.ndarray, gripper_width_m: np.ndarray, start_pose: np.ndarray) -> dict[str, np.ndarray]:
+    """UMI's low-dim observation of a pose history (oldest first, the current pose last), for training and
+    serving alike: positions and 6D rotations relative to the current pose, the gripper widths (T, 1), and the
+    rotations relative to the episode's start pose (6D)."""
+    rel = relative(poses[-1], poses)
+    return {
+        "robot0_eef_pos": rel[:, :3, 3],
+        "robot0_eef_rot_axis_angle": rot6d_from_matrix(rel[:, :3, :3]),
+        "robot0_gripper_width": np.asarray(gripper_width_m, dtype=np.float64).reshape(len(poses), 1),
+        "robot0_eef_rot_axis_angle_wrt_start": rot6d_from_matrix(relative(start_pose, poses)[:, :3, :3]),
+    }

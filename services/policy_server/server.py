@@ -45,6 +45,8 @@ from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
 from umi_policy.announce import Announcement
+from umi_policy.pose_repr import from_action, low_dim_obs, pose_from_quat
+from umi_traj.trajset import resample
 
 HISTORY_S = 3.0  # of ee/state and camera frames kept (longer than any observation window)
 
@@ -89,7 +91,7 @@ class PolicyServer(Service):
         path = Path(cfg.checkpoint).expanduser()
         try:
             ckpt = read_checkpoint(path)
-            self.policy = load_policy(path, ema=cfg.ema, device="cpu")
+            self.policy = load_policy(ckpt, ema=cfg.ema, device="cpu")
         except CheckpointError as exc:
             raise ComposeError(f"services.{self.name}.params.checkpoint: {exc}") from None
         serving = ckpt.cfg.get("serving") or {}
@@ -182,10 +184,6 @@ class PolicyServer(Service):
 
     def observation(self) -> tuple[dict[str, np.ndarray], np.ndarray, int] | None:
         """(obs arrays with a leading batch axis, T_obs, t_obs_ns), or None while inputs are missing."""
-        from umi_policy.pose_repr import pose_from_quat, relative
-        from umi_traj.rotations import rot6d_from_matrix
-        from umi_traj.trajset import resample
-
         pc = self.policy.cfg
         with self._lock:
             ee = list(self._ee)
@@ -209,11 +207,7 @@ class PolicyServer(Service):
         t_cur = poses[-1]
         if self._start_pose is None:
             self._start_pose = t_cur
-        rel = relative(t_cur, poses)
-        values = {"robot0_eef_pos": rel[:, :3, 3], "robot0_eef_rot_axis_angle": rot6d_from_matrix(rel[:, :3, :3]),
-                  "robot0_gripper_width": s.gripper_width_m[:, None],
-                  "robot0_eef_rot_axis_angle_wrt_start":
-                      rot6d_from_matrix(relative(self._start_pose, poses)[:, :3, :3])}
+        values = low_dim_obs(poses, s.gripper_width_m, self._start_pose)  # the training's builder
         for key, (_dim, h) in pc.low_dim_obs.items():
             if key not in values:
                 raise ComposeError(f"the checkpoint observes {key!r}, which this server cannot build")
@@ -261,8 +255,6 @@ class PolicyServer(Service):
         self.ready = True
 
     def step(self, tick: Tick) -> None:
-        from umi_policy.pose_repr import from_action
-
         self.announcement.tick(now_ns() * 1e-9)
         got = self.observation()
         if got is None:

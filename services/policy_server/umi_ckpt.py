@@ -205,9 +205,11 @@ def read_checkpoint(path: str | Path) -> UmiCheckpoint:
     return UmiCheckpoint(path, cfg, state_dicts, _policy_config(cfg, path))
 
 
-def load_policy(path: str | Path, ema: bool = True, device: str | torch.device = "cpu") -> DiffusionPolicy:
-    """The policy of a UMI checkpoint, its weights loaded (EMA by default), in eval mode."""
-    ckpt = read_checkpoint(path)
+def load_policy(path: str | Path | UmiCheckpoint, ema: bool = True,
+                device: str | torch.device = "cpu") -> DiffusionPolicy:
+    """The policy of a UMI checkpoint (a path, or one read_checkpoint already read: the file is read once), its
+    weights loaded (EMA by default), in eval mode."""
+    ckpt = path if isinstance(path, UmiCheckpoint) else read_checkpoint(path)
     policy = DiffusionPolicy(ckpt.policy_cfg)
     try:
         missing, unexpected = policy.load_state_dict(ckpt.state_dict(ema), strict=False)

@@ -30,8 +30,7 @@ class PolicySelector:
         self._last_chunk_s = time.monotonic()
         self._lost_token = False
         self.losses = self.failovers = self.swaps = 0
-        prefix = POLICY_TOKEN.format(name="")
-        self._prefix = prefix
+        self._prefix = POLICY_TOKEN.format(name="")  # token key = prefix + server name
         self._sub = bus.session.liveliness().declare_subscriber(POLICY_TOKEN.format(name="*"), self._on_token,
                                                                 history=True)
 
