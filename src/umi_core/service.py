@@ -17,6 +17,7 @@ It is started by the launcher (``umi up``) or by hand with ``python -m umi_core.
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import logging
 import os
@@ -174,6 +175,8 @@ class Service:
         self.stop_event = threading.Event()
         self.state = State.STATE_STARTING
         self.last_event = ""
+        # Events not yet in a published status: each gets its own status (a burst is not coalesced into its last).
+        self.unreported_events: collections.deque[str] = collections.deque(maxlen=64)
         self.status_wake = threading.Event()  # set by event(): publish the status now, not at the next second
         self._events = RateLimitedLog(self.log, interval_s=10.0)
         self.loop: RateLoop | TriggerLoop | None = None
@@ -199,6 +202,7 @@ class Service:
     def event(self, text: str) -> None:
         """Record a noteworthy event: shown in the status, logged (at most once per 10 s per text)."""
         self.last_event = text
+        self.unreported_events.append(text)
         self._events.warning(text, "%s", text)
         self.status_wake.set()  # the status reporter publishes it now, on its own thread
 
@@ -276,7 +280,17 @@ class StatusReporter:
         return status
 
     def _publish(self) -> None:
+        """One status; or one per event that happened since the last one, each naming its event."""
+        pending = self._svc.unreported_events
+        events = []
+        while pending:
+            events.append(pending.popleft())
         status = self.build()
+        for text in events[:-1]:
+            status.last_event = text
+            self._pub.publish(status)
+        if events:
+            status.last_event = events[-1]
         if self._pub.publish(status):
             self._latest = status.SerializeToString()
 
@@ -295,7 +309,7 @@ class StatusReporter:
                 self._publish()
             except Exception as exc:  # the session may be closing
                 self._svc.log.debug("status publish failed: %s", exc)
-            self._stop.wait(EVENT_STATUS_MIN_PERIOD_S)  # a burst of events is one status, not one each
+            self._stop.wait(EVENT_STATUS_MIN_PERIOD_S)  # a burst of events: one status each, in one go
 
     def close(self) -> None:
         self._stop.set()
