@@ -8,9 +8,9 @@ import torch
 
 from umi_sim.model import RobotModel
 from umi_traj.generators import generate
-from umi_traj.rotations import quat_to_matrix
+from umi_traj.rotations import quat_to_matrix, se3_np
 from umi_wbc.controller import Controller
-from umi_wbc.runtime import StepInput, WbcRuntime, se3_np
+from umi_wbc.runtime import StepInput, WbcRuntime
 from umi_wbc.train.train import make_env
 
 
@@ -68,7 +68,7 @@ def test_compute_bench_reports_the_issue_keys():
 
 def test_the_scalar_pose_transform_equals_the_batched_one():
     from umi_traj.rotations import quat_to_matrix
-    from umi_wbc.runtime import se3_from_pose, se3_np
+    from umi_wbc.runtime import se3_from_pose
 
     rng = np.random.default_rng(0)
     for _ in range(20):

@@ -16,34 +16,25 @@ from umi_traj.rotations import (
     quat_from_rotvec,
     quat_to_matrix,
     rot6d_from_matrix,
+    se3_np,
 )
 
 ACTION_DIM = 10  # pos 3 + rot6d 6 + gripper width 1
 POS, ROT6D, WIDTH = slice(0, 3), slice(3, 9), slice(9, 10)
 
 
-def pose_matrix(pos_m: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """(..., 3) positions and (..., 3, 3) rotations -> (..., 4, 4)."""
-    pos_m, rot = np.asarray(pos_m, dtype=np.float64), np.asarray(rot, dtype=np.float64)
-    t = np.zeros((*pos_m.shape[:-1], 4, 4))
-    t[..., :3, :3] = rot
-    t[..., :3, 3] = pos_m
-    t[..., 3, 3] = 1.0
-    return t
-
-
 def pose_from_rotvec(pos_m: np.ndarray, rotvec_rad: np.ndarray) -> np.ndarray:
     """UMI's dataset poses (eef_pos, eef_rot_axis_angle) -> (..., 4, 4)."""
-    return pose_matrix(pos_m, quat_to_matrix(quat_from_rotvec(np.asarray(rotvec_rad, dtype=np.float64))))
+    return se3_np(quat_to_matrix(quat_from_rotvec(np.asarray(rotvec_rad, dtype=np.float64))), pos_m)
 
 
 def pose_from_quat(pos_m: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
-    return pose_matrix(pos_m, quat_to_matrix(quat_wxyz))
+    return se3_np(quat_to_matrix(quat_wxyz), pos_m)
 
 
 def inverse(t: np.ndarray) -> np.ndarray:
     rot_t = np.swapaxes(t[..., :3, :3], -1, -2)
-    return pose_matrix(-(rot_t @ t[..., :3, 3:4])[..., 0], rot_t)
+    return se3_np(rot_t, -(rot_t @ t[..., :3, 3:4])[..., 0])
 
 
 def relative(t_cur: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -62,7 +53,7 @@ def to_pose9d(t: np.ndarray) -> np.ndarray:
 
 def from_pose9d(p: np.ndarray) -> np.ndarray:
     p = np.asarray(p, dtype=np.float64)
-    return pose_matrix(p[..., :3], matrix_from_rot6d(p[..., 3:9]))
+    return se3_np(matrix_from_rot6d(p[..., 3:9]), p[..., :3])
 
 
 def to_action(t_rel: np.ndarray, gripper_width_m: np.ndarray) -> np.ndarray:

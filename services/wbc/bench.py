@@ -18,9 +18,10 @@ import numpy as np
 import torch
 
 from umi_robots import load_spec
+from umi_traj.rotations import se3_np
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, Controller, load_controller
 from umi_wbc.obs import ObsLayout
-from umi_wbc.runtime import StepInput, WbcRuntime, onnxruntime_available, se3_np
+from umi_wbc.runtime import StepInput, WbcRuntime, onnxruntime_available
 
 COMPOSE_SIM = Path(__file__).resolve().parents[2] / "compose" / "sim.yaml"
 

@@ -24,6 +24,7 @@ import torch
 
 from umi_robots import RobotSpec
 from umi_sim.model import RobotModel
+from umi_traj.rotations import se3_np
 from umi_wbc.controller import Controller
 from umi_wbc.obs import build_actor_obs
 
@@ -40,16 +41,6 @@ class StepInput:
     base_in_task: np.ndarray  # (4, 4)
     targets_in_task: np.ndarray  # (N, 4, 4) at the controller's target times from now
     tcp_in_task: np.ndarray | None = None  # (4, 4) if the caller already has it (else forward kinematics here)
-
-
-def se3_np(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations and (..., 3) positions -> (..., 4, 4) transforms."""
-    rot, pos = np.asarray(rot), np.asarray(pos)
-    t = np.zeros((*rot.shape[:-2], 4, 4))
-    t[..., :3, :3] = rot
-    t[..., :3, 3] = pos
-    t[..., 3, 3] = 1.0
-    return t
 
 
 def se3_from_pose(w: float, x: float, y: float, z: float, px: float, py: float, pz: float) -> np.ndarray:

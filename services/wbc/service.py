@@ -46,11 +46,11 @@ from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
 from umi_robots import load_spec
-from umi_traj.rotations import quat_angle, quat_to_matrix
+from umi_traj.rotations import quat_angle, quat_to_matrix, se3_np
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, load_controller
 from umi_wbc.obs import LayoutMismatch
 from umi_wbc.policy_select import PolicySelector
-from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, se3_from_pose, se3_np
+from umi_wbc.runtime import NonFiniteAction, StepInput, WbcRuntime, mat_to_quat_np, se3_from_pose
 from umi_wbc.trajectory_buffer import TrajectoryBuffer, TrajectoryRejected, validate
 
 MODES = ("DAMP", "STAND_UP", "STAND", "TRACK", "HOLD")

@@ -118,6 +118,16 @@ def matrix_from_rot6d(d6: np.ndarray) -> np.ndarray:
     return np.stack((b1, b2, np.cross(b1, b2)), axis=-2)
 
 
+def se3_np(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations and (..., 3) positions -> (..., 4, 4) transforms."""
+    rot, pos = np.asarray(rot, dtype=np.float64), np.asarray(pos, dtype=np.float64)
+    t = np.zeros((*np.broadcast_shapes(rot.shape[:-2], pos.shape[:-1]), 4, 4))
+    t[..., :3, :3] = rot
+    t[..., :3, 3] = pos
+    t[..., 3, 3] = 1.0
+    return t
+
+
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (..., 3) by q (..., 4)."""
     return np.einsum("...ij,...j->...i", quat_to_matrix(q), np.asarray(v, dtype=np.float64))
