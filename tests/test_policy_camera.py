@@ -1,0 +1,114 @@
+"""The camera encoder of the diffusion policy (issue 6, items 1, 2 and 4): a timm backbone with random weights,
+small enough for a test. These tests run where timm imports: the GPU machine and a desktop install. On our CPU
+CI machines timm cannot import (their package mirror holds torchvision only as CUDA builds: see
+tests/test_policy_model.py), so they are skipped there, with that reason.
+
+On the GPU machine: ``python -m pytest -q tests/test_policy_camera.py`` (tools/device/policy_job.py's docstring
+says how to install what it needs)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+try:  # timm's import can fail with an ImportError or, under a mismatched torchvision, a RuntimeError
+    import timm  # noqa: F401
+except Exception as exc:  # noqa: BLE001
+    pytest.skip(f"timm does not import here ({type(exc).__name__}: {exc})", allow_module_level=True)
+
+from umi_policy.bench import example_obs
+from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, PolicyConfigError
+from umi_policy.fast import Sampler
+from umi_policy.pose_repr import ROT6D
+from umi_policy.umi_ckpt import load_policy, read_checkpoint, save_checkpoint, umi_config
+
+DEVICE = "cuda:0" if torch.cuda.is_available() else "cpu"
+ENCODER = "resnet18"  # a CNN: the spatial-mean feature; the ViT (CLS token) path is the bench's
+
+
+def camera_policy(encoder: str = ENCODER, px: int = 96, **kw) -> DiffusionPolicy:
+    cfg = PolicyConfig(rgb_keys=("camera0_rgb",), encoder=encoder, image_size_px=px, horizon=16,
+                       down_dims=(32, 64), diffusion_step_embed_dim=16, kernel_size=3, n_groups=4, **kw)
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(cfg)
+    g = torch.Generator().manual_seed(0)
+    for key, (dim, _h) in cfg.low_dim_obs.items():
+        policy.normalizer.fit_range(key, torch.rand(64, dim, generator=g) - 0.5,
+                                    identity_dims=slice(None) if "rot" in key else None)
+    policy.normalizer.fit_range("action", torch.rand(64, cfg.action_dim, generator=g) - 0.5, identity_dims=ROT6D)
+    policy.normalizer.set_identity("camera0_rgb", 1)
+    return policy.to(DEVICE)
+
+
+def test_the_image_feature_conditions_the_actions():
+    policy = camera_policy().eval()
+    assert policy.obs_encoder.image_feature_dim == 512  # resnet18's last stage, spatially averaged
+    obs = example_obs(policy)
+    a = policy.predict_action(obs, generator=torch.Generator(DEVICE).manual_seed(3))
+    obs["camera0_rgb"] = torch.rand_like(obs["camera0_rgb"])
+    b = policy.predict_action(obs, generator=torch.Generator(DEVICE).manual_seed(3))
+    assert a.shape == (1, 16, 10) and torch.isfinite(a).all()
+    assert (a - b).abs().max() > 1e-4  # another image, another action (same noise)
+
+
+def test_training_through_the_encoder_lowers_the_loss():
+    policy = camera_policy().train()
+    g = torch.Generator(DEVICE).manual_seed(1)
+    obs = {k: v.repeat(8, *([1] * (v.dim() - 1))) for k, v in example_obs(policy).items()}
+    obs["camera0_rgb"] = torch.rand(obs["camera0_rgb"].shape, generator=g, device=DEVICE)
+    action = torch.rand(8, 16, 10, generator=g, device=DEVICE) - 0.5
+    opt = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+
+    def loss_at(seed: int) -> float:
+        with torch.no_grad():
+            return float(policy.compute_loss(obs, action, generator=torch.Generator(DEVICE).manual_seed(seed)))
+
+    before = sum(loss_at(s) for s in range(4))
+    encoder_before = next(policy.obs_encoder.parameters()).detach().clone()
+    for step in range(60):
+        opt.zero_grad()
+        policy.compute_loss(obs, action, generator=torch.Generator(DEVICE).manual_seed(100 + step)).backward()
+        opt.step()
+    assert sum(loss_at(s) for s in range(4)) < 0.7 * before
+    assert not torch.equal(encoder_before, next(policy.obs_encoder.parameters()))  # the encoder is trained too
+
+
+def test_a_umi_checkpoint_with_a_camera_round_trips(tmp_path):
+    policy = camera_policy().eval()
+    cfg = umi_config(policy.cfg, down_sample_steps=5, task="toss", executed_steps=8, frequency_hz=12.0)
+    path = save_checkpoint(tmp_path / "camera.ckpt", policy.cpu(), cfg)
+    ckpt = read_checkpoint(path)
+    assert ckpt.policy_cfg.rgb_keys == ("camera0_rgb",) and ckpt.policy_cfg.encoder == ENCODER
+    assert ckpt.policy_cfg.image_size_px == 96
+    assert any(k.startswith("obs_encoder.key_model_map.camera0_rgb.") for k in ckpt.state_dicts["model"])
+    loaded = load_policy(path, ema=False).to(DEVICE).eval()
+    policy.to(DEVICE)
+    obs = example_obs(policy)
+    obs["camera0_rgb"] = torch.rand_like(obs["camera0_rgb"])
+    ref = policy.predict_action(obs, generator=torch.Generator(DEVICE).manual_seed(5))
+    out = loaded.predict_action(obs, generator=torch.Generator(DEVICE).manual_seed(5))
+    assert torch.allclose(out, ref, atol=1e-5)
+
+
+def test_pretrained_encoder_weights_come_from_a_local_file_only(tmp_path):
+    missing = tmp_path / "resnet18.safetensors"
+    with pytest.raises(PolicyConfigError, match=r"resnet18\.safetensors.*not on disk.*nothing is downloaded"):
+        camera_policy(encoder_weights=str(missing))
+    weights = {k: torch.randn_like(v) if v.is_floating_point() else v
+               for k, v in timm.create_model(ENCODER, pretrained=False).state_dict().items()}
+    torch.save(weights, tmp_path / "resnet18.pth")
+    policy = camera_policy(encoder_weights=str(tmp_path / "resnet18.pth"))
+    got = policy.obs_encoder.key_model_map["camera0_rgb"].state_dict()
+    assert torch.equal(got["conv1.weight"].cpu(), weights["conv1.weight"])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="a CUDA graph needs a GPU")
+def test_the_cuda_graph_replays_the_eager_sampler():
+    policy = camera_policy().eval()
+    obs = example_obs(policy)
+    eager, graph = Sampler(policy, obs), Sampler(policy, obs, graph=True)
+    for k in range(3):  # new observations each time: the graph reads them from its static inputs
+        obs = {key: torch.rand_like(v) for key, v in obs.items()}
+        a = eager(obs, torch.Generator(DEVICE).manual_seed(k))
+        b = graph(obs, torch.Generator(DEVICE).manual_seed(k))
+        assert torch.allclose(a, b, atol=1e-4), float((a - b).abs().max())
