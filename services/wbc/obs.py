@@ -134,15 +134,20 @@ def build_actor_obs(
 ) -> torch.Tensor:
     b = joint_pos_rad.shape[0]
     reference = tcp_in_task if layout.target_frame == "task" else base_in_task
-    rel = invert_se3(reference).unsqueeze(1) @ targets_in_task  # (B, N, 4, 4)
+    # Targets in the reference frame, reference^-1 @ target, without building the inverse: R^T [R_k | p_k] in one
+    # product, then R^T r off the positions. (Fewer, larger operations: the exported graph's node count is what a
+    # batch-one step on the robot's CPU pays for.)
+    ref_rot_t = reference[..., :3, :3].transpose(-1, -2)  # (B, 3, 3)
+    rel = ref_rot_t.unsqueeze(1) @ targets_in_task[..., :3, :]  # (B, N, 3, 4)
+    rel_pos = rel[..., 3] - (ref_rot_t @ reference[..., :3, 3:4]).transpose(-1, -2)  # (B, N, 3)
     pos_scale = layout.target_pos_scale if layout.target_frame == "task" else 1.0
     parts = {
         "joint_pos": (joint_pos_rad - default_joint_pos_rad) * layout.joint_pos_scale,
         "joint_vel": joint_vel_radps * layout.joint_vel_scale,
         "gravity": projected_gravity(base_quat_wxyz),
         "ang_vel": base_ang_vel_body_radps * layout.ang_vel_scale,
-        "target_pos": rel[..., :3, 3].reshape(b, -1) * pos_scale,
-        "target_rot6d": rot6d(rel[..., :3, :3]).reshape(b, -1) * layout.target_rot_scale,
+        "target_pos": rel_pos.reshape(b, -1) * pos_scale,
+        "target_rot6d": rot6d(rel[..., :3]).reshape(b, -1) * layout.target_rot_scale,
         "last_action": last_action,
     }
     return torch.cat([parts[name] for name, _ in layout.terms()], dim=-1)
