@@ -16,10 +16,9 @@ try:  # timm's import can fail with an ImportError or, under a mismatched torchv
 except Exception as exc:  # noqa: BLE001
     pytest.skip(f"timm does not import here ({type(exc).__name__}: {exc})", allow_module_level=True)
 
-from umi_policy.bench import example_obs
+from umi_policy.bench import example_obs, random_policy
 from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, PolicyConfigError
 from umi_policy.fast import Sampler
-from umi_policy.pose_repr import ROT6D
 from umi_policy.umi_ckpt import load_policy, read_checkpoint, save_checkpoint, umi_config
 
 DEVICE = "cuda:0" if torch.cuda.is_available() else "cpu"
@@ -29,15 +28,7 @@ ENCODER = "resnet18"  # a CNN: the spatial-mean feature; the ViT (CLS token) pat
 def camera_policy(encoder: str = ENCODER, px: int = 96, **kw) -> DiffusionPolicy:
     cfg = PolicyConfig(rgb_keys=("camera0_rgb",), encoder=encoder, image_size_px=px, horizon=16,
                        down_dims=(32, 64), diffusion_step_embed_dim=16, kernel_size=3, n_groups=4, **kw)
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(cfg)
-    g = torch.Generator().manual_seed(0)
-    for key, (dim, _h) in cfg.low_dim_obs.items():
-        policy.normalizer.fit_range(key, torch.rand(64, dim, generator=g) - 0.5,
-                                    identity_dims=slice(None) if "rot" in key else None)
-    policy.normalizer.fit_range("action", torch.rand(64, cfg.action_dim, generator=g) - 0.5, identity_dims=ROT6D)
-    policy.normalizer.set_identity("camera0_rgb", 1)
-    return policy.to(DEVICE)
+    return random_policy(cfg).to(DEVICE)
 
 
 def test_the_image_feature_conditions_the_actions():

@@ -41,16 +41,22 @@ def bench_policy(encoder: str = UMI_ENCODER, horizon: int = 64, down_dims: tuple
     """A randomly initialised policy of the benchmark's shape, normalisers set (identity-like ranges)."""
     cfg = PolicyConfig(horizon=horizon, down_dims=down_dims, encoder=encoder if encoder != "none" else UMI_ENCODER,
                        rgb_keys=() if encoder == "none" else ("camera0_rgb",))
-    torch.manual_seed(0)
+    return random_policy(cfg).to(device or ("cuda:0" if torch.cuda.is_available() else "cpu")).eval()
+
+
+def random_policy(cfg: PolicyConfig, seed: int = 0) -> DiffusionPolicy:
+    """A policy of this configuration with seeded random weights and set normalisers (ranges of +-0.5, rotations
+    and images as they are): what timing and shape checks need, without data."""
+    torch.manual_seed(seed)
     policy = DiffusionPolicy(cfg)
-    g = torch.Generator().manual_seed(0)
+    g = torch.Generator().manual_seed(seed)
     for key, (dim, _h) in cfg.low_dim_obs.items():
         policy.normalizer.fit_range(key, torch.rand(64, dim, generator=g) - 0.5,
                                     identity_dims=slice(None) if "rot" in key else None)
     policy.normalizer.fit_range("action", torch.rand(64, cfg.action_dim, generator=g) - 0.5, identity_dims=ROT6D)
     for key in cfg.rgb_keys:
         policy.normalizer.set_identity(key, 1)
-    return policy.to(device or ("cuda:0" if torch.cuda.is_available() else "cpu")).eval()
+    return policy
 
 
 def example_obs(policy: DiffusionPolicy) -> dict[str, torch.Tensor]:
