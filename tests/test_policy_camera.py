@@ -56,7 +56,7 @@ def test_training_through_the_encoder_lowers_the_loss():
 
     before = sum(loss_at(s) for s in range(4))
     encoder_before = next(policy.obs_encoder.parameters()).detach().clone()
-    for step in range(60):
+    for step in range(200):
         opt.zero_grad()
         policy.compute_loss(obs, action, generator=torch.Generator(DEVICE).manual_seed(100 + step)).backward()
         opt.step()

@@ -20,14 +20,16 @@ from umi_traj.rotations import quat_from_rotvec, quat_to_matrix
 IMAGE_PX = 16
 
 
-def reach_episodes(n: int = 8, frames: int = 90, seed: int = 0) -> list[dict[str, np.ndarray]]:
+def reach_episodes(n: int = 8, frames: int = 90, seed: int = 0, span_m: float = 0.2,
+                   rot_sigma_rad: float = 0.3) -> list[dict[str, np.ndarray]]:
+    """Minimum-jerk reaches between random poses (positions within +-span_m per axis), random images."""
     rng = np.random.default_rng(seed)
     s = np.linspace(0.0, 1.0, frames)
     blend = 10 * s**3 - 15 * s**4 + 6 * s**5  # minimum jerk
     episodes = []
     for _ in range(n):
-        p0, p1 = rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.2, 0.2, 3)
-        r0, r1 = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+        p0, p1 = rng.uniform(-span_m, span_m, 3), rng.uniform(-span_m, span_m, 3)
+        r0, r1 = rng.normal(0, rot_sigma_rad, 3), rng.normal(0, rot_sigma_rad, 3)
         pos = p0 + blend[:, None] * (p1 - p0)
         rot = r0 + blend[:, None] * (r1 - r0)
         width = np.where(s < 0.8, 0.08, 0.02)[:, None]

@@ -123,8 +123,14 @@ class UmiDataset(torch.utils.data.Dataset):
         return {k: np.stack(v) for k, v in obs.items()}, np.stack(acts)
 
 
-def fit_normalizer(normalizer, dataset: UmiDataset) -> None:
-    """UMI's normalisers: positions and widths range-normalised, 6D rotations and images identity."""
+def fit_normalizer(normalizer, dataset: UmiDataset, action_rotation: str = "identity") -> None:
+    """UMI's normalisers: positions and widths range-normalised, 6D rotations and images identity.
+
+    ``action_rotation="range"`` range-normalises the action's 6D rotation too (not UMI's choice): any output of
+    the network then decodes to a rotation within the demonstrated ones, which bounds what a briefly trained
+    policy can command (UMI's identity leaves an untrained policy's rotations arbitrary)."""
+    if action_rotation not in ("identity", "range"):
+        raise ValueError(f"action_rotation is 'identity' or 'range', not {action_rotation!r}")
     obs, actions = dataset.low_dim_stats()
     for key, values in obs.items():
         t = torch.from_numpy(values).float()
@@ -132,6 +138,7 @@ def fit_normalizer(normalizer, dataset: UmiDataset) -> None:
             normalizer.set_identity(key, t.shape[-1], t)
         else:
             normalizer.fit_range(key, t)
-    normalizer.fit_range("action", torch.from_numpy(actions).float(), identity_dims=ROT6D)
+    normalizer.fit_range("action", torch.from_numpy(actions).float(),
+                         identity_dims=ROT6D if action_rotation == "identity" else None)
     for key in dataset.image_keys:
         normalizer.set_identity(key, 1)

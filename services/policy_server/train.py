@@ -33,7 +33,8 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
           low_dim_keys: tuple[str, ...] = LOW_DIM_KEYS, steps: int = 10000, batch_size: int = 64, lr: float = 3e-4,
           encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = 0.1, eval_every: int = 500,
           log_every: int = 50, device: str = "cpu", seed: int = 0, max_wall_s: float | None = None,
-          fps: float = UMI_FPS, model_overrides: dict | None = None, progress=None) -> dict:
+          fps: float = UMI_FPS, model_overrides: dict | None = None, action_rotation: str = "identity",
+          progress=None) -> dict:
     settings = task_settings(task)
     ds = settings.down_sample_steps(fps)
     with open_replay_buffer(dataset) as root:
@@ -54,7 +55,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                        image_size_px=image_px.pop(), horizon=settings.output_steps, **(model_overrides or {}))
     torch.manual_seed(seed)
     policy = DiffusionPolicy(cfg)
-    fit_normalizer(policy.normalizer, train_set)
+    fit_normalizer(policy.normalizer, train_set, action_rotation)
     policy.to(device)
     enc = [p for p in policy.obs_encoder.parameters() if p.requires_grad]
     rest = [p for n, p in policy.named_parameters() if p.requires_grad and not n.startswith("obs_encoder.")]

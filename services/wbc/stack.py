@@ -35,7 +35,8 @@ services:
   odom: {{host: local, run: "umi_odom.service:OdomService", params: {{source: sim, sim: {{latency_s: 0.01}}}}}}
   wbc: {{host: local, run: "umi_wbc.service:WbcService", params: {wbc}, sched: {sched_wbc}}}
 {policies}"""
-POLICY = '  {name}: {{host: local, run: "umi_policy.replay:ReplayPolicy", params: {params}}}\n'
+POLICY = '  {name}: {{host: local, run: "{run}", params: {params}}}\n'
+REPLAY, DIFFUSION = "umi_policy.replay:ReplayPolicy", "umi_policy.server:PolicyServer"
 
 
 def actor_mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...] | None = None) -> torch.nn.Sequential:
@@ -66,23 +67,26 @@ def zero_controller(directory: Path, spec: RobotSpec | None = None, hidden: tupl
 class WbcStack:
     """``with WbcStack(dir, wbc_params, policy_params) as s:`` s.bus, s.procs (name -> Popen), s.statuses.
 
-    ``policy_params``: one replay policy (service "policy"); ``policies``: several, by service name."""
+    ``policy_params``: one replay policy (service "policy"); ``policies``: several, by service name;
+    ``policy_servers``: diffusion policy servers (umi_policy.server), by service name (= the name they announce)."""
 
     def __init__(self, work_dir: Path, wbc_params: dict, policy_params: dict | None = None, *,
-                 policies: dict[str, dict] | None = None, sched: dict[str, dict] | None = None,
+                 policies: dict[str, dict] | None = None, policy_servers: dict[str, dict] | None = None,
+                 sched: dict[str, dict] | None = None,
                  camera_rate_hz: float = 0.0):
         self.port = free_port()
         self.robot = f"w{self.port}"
         self.path = Path(work_dir) / f"stack-{self.port}.yaml"
         sched = sched or {}
-        policies = dict(policies or {})
+        policies = {n: (REPLAY, p) for n, p in (policies or {}).items()}
         if policy_params is not None:
-            policies["policy"] = policy_params
+            policies["policy"] = (REPLAY, policy_params)
+        policies |= {n: (DIFFUSION, p) for n, p in (policy_servers or {}).items()}
         self.path.write_text(COMPOSE.format(robot=self.robot, port=self.port, wbc=json.dumps(wbc_params),
                                             camera_hz=camera_rate_hz, sched_sim=json.dumps(sched.get("sim", {})),
                                             sched_wbc=json.dumps(sched.get("wbc", {})),
-                                            policies="".join(POLICY.format(name=n, params=json.dumps(p))
-                                                             for n, p in policies.items())))
+                                            policies="".join(POLICY.format(name=n, run=run, params=json.dumps(p))
+                                                             for n, (run, p) in policies.items())))
         self.names = ["sim", "odom", "wbc", *policies]
         self.statuses: dict[str, list[msgs.ServiceStatus]] = {n: [] for n in self.names}
         self.logs: dict[str, str] = {}

@@ -68,6 +68,8 @@ def train(
     device: Annotated[str, typer.Option(help="cuda:0 or cpu")] = "cuda:0",
     minutes: Annotated[float | None, typer.Option(help="stop after this wall-clock time")] = None,
     seed: int = 0,
+    action_rotation: Annotated[str, typer.Option(help="the action's 6D rotation: 'identity' (UMI) or 'range' "
+                                                 "(bounded to the demonstrated rotations)")] = "identity",
     as_json: JsonOpt = False,
 ) -> None:
     """Train the diffusion policy (UMI's recipe) and write a UMI-format checkpoint."""
@@ -91,7 +93,7 @@ def train(
         with console.status("training...") if not as_json else _nothing():
             result = run_train(dataset, out, task=task, cameras=cams, steps=steps, batch_size=batch_size, lr=lr,
                                device=device, seed=seed, max_wall_s=minutes * 60 if minutes else None,
-                               model_overrides=overrides)
+                               model_overrides=overrides, action_rotation=action_rotation)
     except (PolicyConfigError, ReplayBufferError, ValueError) as exc:
         fail(str(exc))
     if as_json:
