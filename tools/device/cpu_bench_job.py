@@ -5,7 +5,8 @@
 = `umi bench bus --json` and `umi bench wbc --json` (the machine lacks the full install, so their functions are
 called directly); writes $OUT/cpu_bench.json. Needs the offline bundle (zenoh, mujoco, mcap) and the .whl/
 wheels of tools/device/policy_job.py (pydantic, protobuf 7, onnxruntime; for the stack part also zstandard and
-lz4, which the recorder's MCAP writer needs: the first run on that machine, without them, saw the recorder exit
+lz4, which the recorder's MCAP writer needs: mcap raises UnsupportedCompressionError without zstandard, most
+likely why the first run on that machine, without them, saw the recorder exit
 at start-up), installed into their own folder first on PYTHONPATH.
 """
 
