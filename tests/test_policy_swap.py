@@ -4,11 +4,9 @@ holds and fails over to its fallback. Real processes (sim, odom, wbc, trajectory
 fallback, and a diffusion policy server "d"), real Zenoh; the zero controller (it holds the default pose: modes
 and selection are what is tested here).
 
-"d" serves a small low-dim policy trained here for 60 steps on small reaches, with its action rotations
-range-normalised (`action_rotation="range"`): whatever 60 steps taught it, its targets stay within the demonstrated
-few cm and few degrees of the TCP, so they pass the WBC's start limits. (With UMI's identity normalisation of the
-6D rotation, 60 steps leave its rotations arbitrary, 1-3 rad off, and 1000 steps still left a 23 deg median error
-on this CPU.)"""
+"d" serves test_policy_train.bounded_reach_checkpoint: a small policy trained here for 60 CPU steps whose targets
+stay within a few cm and degrees of the TCP. (With UMI's identity normalisation of the 6D rotation, 60 steps
+leave its rotations arbitrary, 1-3 rad off, and 1000 steps still left a 23 deg median error on this CPU.)"""
 
 from __future__ import annotations
 
@@ -18,12 +16,10 @@ import time
 
 import pytest
 from helpers import umi_cli, wait_for
-from test_policy_train import reach_episodes
+from test_policy_train import bounded_reach_checkpoint
 from test_wbc_service import line_set
 
-from umi_policy.train import train
 from umi_robots import load_spec
-from umi_traj.replay_buffer import write_replay_buffer
 from umi_wbc.stack import WbcStack, zero_controller
 
 TRACK, HOLD = 3.0, 4.0
@@ -31,11 +27,7 @@ TRACK, HOLD = 3.0, 4.0
 
 @pytest.fixture(scope="module")
 def diffusion_checkpoint(tmp_path_factory):
-    d = tmp_path_factory.mktemp("policy")
-    write_replay_buffer(d / "reach.zarr.zip", reach_episodes(span_m=0.02, rot_sigma_rad=0.05))
-    r = train(d / "reach.zarr.zip", d / "run", task="cup", cameras=(), steps=60, batch_size=32, lr=1e-3,
-              device="cpu", model_overrides={"down_dims": (32, 64)}, action_rotation="range")
-    return r["checkpoint"]
+    return bounded_reach_checkpoint(tmp_path_factory.mktemp("policy"))
 
 
 @pytest.fixture

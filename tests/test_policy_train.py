@@ -7,6 +7,7 @@ reaches, each a minimum-jerk move of the gripper from a random start to a random
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +39,19 @@ def reach_episodes(n: int = 8, frames: int = 90, seed: int = 0, span_m: float = 
         episodes.append({"robot0_eef_pos": pos, "robot0_eef_rot_axis_angle": rot, "robot0_gripper_width": width,
                          "robot0_demo_start_pose": start, "robot0_demo_end_pose": start, "camera0_rgb": img})
     return episodes
+
+
+def bounded_reach_checkpoint(d: Path) -> Path:
+    """A small low-dim diffusion policy (cup task) trained for 60 CPU steps on reaches of +-2 cm, with its action
+    rotations range-normalised: whatever it learnt, its targets stay within a few cm and degrees of the TCP, so
+    the WBC follows it (with UMI's identity normalisation of the 6D rotation, so brief a training leaves its
+    rotations arbitrary: 1-3 rad off). For the tests that run a diffusion server in a stack."""
+    from umi_policy.train import train
+
+    write_replay_buffer(d / "reach.zarr.zip", reach_episodes(span_m=0.02, rot_sigma_rad=0.05))
+    r = train(d / "reach.zarr.zip", d / "run", task="cup", cameras=(), steps=60, batch_size=32, lr=1e-3,
+              device="cpu", model_overrides={"down_dims": (32, 64)}, action_rotation="range")
+    return Path(r["checkpoint"])
 
 
 @pytest.fixture(scope="module")

@@ -179,6 +179,7 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch):
     ep = run_episode(compose, tmp_path / "rec", timeout_s=60.0, during=during,
                      overrides=["policy.generate.duration_s=20", "policy_b.generate.duration_s=20"])
     s = ep.summary
+    print(json.dumps({"events": s["events"], "state": state}))  # with -s: what the WBC said, if an assert fails
     assert "killed_at" in state, (state, s["events"])
     assert not s["fell"], s.get("fell_at_s")
     assert s["wbc"]["policy_swaps"] == 2.0 and s["wbc"]["policy_failovers"] == 1.0, s["wbc"]
