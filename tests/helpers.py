@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from umi_core import msgs
+from umi_core.launcher import terminate_child
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO_ROOT = TESTS_DIR.parent
@@ -122,14 +123,7 @@ def stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> str:
 
 def terminate(proc: subprocess.Popen, timeout_s: float = 10.0) -> str:
     """SIGTERM a service process (its clean stop), SIGKILL if it does not exit; return what it printed."""
-    if proc.poll() is None:
-        proc.terminate()
-    try:
-        out, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
+    return terminate_child(proc, timeout_s)
 
 
 def wait_for(predicate, timeout_s: float, interval_s: float = 0.02, what: str = "condition"):

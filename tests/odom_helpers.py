@@ -15,6 +15,7 @@ from helpers import REPO_ROOT, child_env, free_port, wait_for
 
 from umi_core import msgs
 from umi_core.bus import Bus, zenoh_config
+from umi_core.launcher import terminate_child
 from umi_odom.geometry import rpy_to_matrix, transform
 
 COMPOSE = """
@@ -52,14 +53,7 @@ def odom_process(tmp_path, robot: str, params: dict):
             assert proc.poll() is None, f"odom exited with {proc.returncode}"
             yield proc, bus, statuses
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            _, err = proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            _, err = proc.communicate()
-        sys.stderr.write(err)  # pytest shows a child's log only for a failed test
+        sys.stderr.write(terminate_child(proc))  # pytest shows a child's log only for a failed test
 
 
 def wait_status(statuses: list[msgs.ServiceStatus], predicate, timeout_s: float, what: str) -> msgs.ServiceStatus:

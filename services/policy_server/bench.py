@@ -136,6 +136,7 @@ def server_process(work_dir: Path, params: dict, logs: list[str] | None = None) 
     session: yields (bus, process); stops it afterwards and appends its output to ``logs``."""
     from umi_core.bench import free_port
     from umi_core.bus import Bus, zenoh_config
+    from umi_core.launcher import terminate_child
 
     port = free_port()
     robot = f"p{port}"
@@ -148,15 +149,9 @@ def server_process(work_dir: Path, params: dict, logs: list[str] | None = None) 
     try:
         yield bus, proc
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            out, _ = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = terminate_child(proc, timeout_s=20)
         if logs is not None:
-            logs.append(out or "")
+            logs.append(out)
         bus.close()
 
 

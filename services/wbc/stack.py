@@ -18,6 +18,7 @@ import torch
 from umi_core import msgs
 from umi_core.bench import free_port
 from umi_core.bus import Bus, zenoh_config
+from umi_core.launcher import terminate_child
 from umi_robots import RobotSpec, load_spec
 from umi_wbc.controller import controller_metadata
 from umi_wbc.obs import ObsLayout
@@ -106,14 +107,9 @@ class WbcStack:
         return dict(st[-1].metrics) if st and st[-1].state == msgs.ServiceStatus.STATE_RUNNING else {}
 
     def __exit__(self, *exc) -> None:
-        for p in self.procs.values():
+        for p in self.procs.values():  # all at once: they stop in parallel
             if p.poll() is None:
                 p.terminate()
         for n, p in self.procs.items():
-            try:
-                out, _ = p.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                out, _ = p.communicate()
-            self.logs[n] = out or ""
+            self.logs[n] = terminate_child(p)
         self.bus.close()

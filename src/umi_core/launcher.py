@@ -110,6 +110,19 @@ def _is_ours(pid: int, marker: str) -> bool:
     return pid_alive(pid) and marker in _cmdline(pid)
 
 
+def terminate_child(proc: subprocess.Popen, timeout_s: float = 15.0) -> str:
+    """Stop a service process started by hand (tests, benches): SIGTERM (its clean stop), SIGKILL if it is not
+    gone after ``timeout_s``. Returns what it printed (stdout and stderr, where they were piped)."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    return (out or "") + (err or "")
+
+
 def read_state(name: str) -> dict[str, Any] | None:
     try:
         return json.loads(state_file(name).read_text())
