@@ -1,0 +1,112 @@
+"""Where the UMI-size sampler's time goes on a GPU, and what candidate speed-ups give (issue 6's 15 ms target).
+
+    python tools/device/policy_profile.py [--runs 30] [--variants base,cudnn_benchmark,compile,compile_bf16]
+
+writes $OUT/policy_profile.json:
+- ``profile``: the CUDA kernels of one eager sampling (torch.profiler): their summed time against the wall time
+  tells whether the graphed loop is bound by kernel time (a faster kernel helps) or by the gaps between small
+  kernels (fewer kernels, i.e. fusion, helps); the top kernels by time.
+- ``variants``: p50/p99 of the CUDA-graphed sampler as it is (``base``), with cuDNN's autotuner on
+  (``cudnn_benchmark``), with the U-Net and encoder compiled by TorchInductor under the graph (``compile``,
+  ``compile_bf16``), measured in alternating rounds in this one process; each variant's largest deviation from
+  ``base``'s actions for the same noise.
+Same machine requirements as tools/device/policy_job.py (the .whl/ wheels for diffusers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import time
+from pathlib import Path
+
+import torch
+
+
+def kernel_profile(policy, obs) -> dict:
+    from torch.profiler import ProfilerActivity, profile
+
+    from umi_policy.fast import Sampler
+
+    sampler = Sampler(policy, obs)
+    sampler(obs)
+    torch.cuda.synchronize()
+    with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+        t = time.perf_counter()
+        sampler(obs)
+        torch.cuda.synchronize()
+        wall_ms = (time.perf_counter() - t) * 1e3
+    kernels = [e for e in prof.key_averages() if e.device_type.name == "CUDA" or e.self_device_time_total > 0]
+    kernels.sort(key=lambda e: e.self_device_time_total, reverse=True)
+    total_us = sum(e.self_device_time_total for e in kernels)
+    return {"eager_wall_ms": wall_ms, "kernel_time_ms": total_us / 1e3,
+            "kernel_launches": sum(e.count for e in kernels if e.self_device_time_total > 0),
+            "top": [{"name": e.key[:120], "calls": e.count, "ms": e.self_device_time_total / 1e3}
+                    for e in kernels[:20]]}
+
+
+def build(name: str, policy, obs):
+    from umi_policy.fast import Sampler
+
+    if name == "base":
+        return Sampler(policy, obs, graph=True)
+    if name == "cudnn_benchmark":
+        torch.backends.cudnn.benchmark = True
+        try:
+            return Sampler(policy, obs, graph=True)
+        finally:
+            torch.backends.cudnn.benchmark = False
+    if name in ("compile", "compile_bf16"):
+        p = copy.deepcopy(policy)
+        p.model = torch.compile(p.model, dynamic=False)
+        p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False)
+        t = time.perf_counter()
+        s = Sampler(p, obs, graph=True, bf16=name == "compile_bf16")
+        print(f"{name}: built in {time.perf_counter() - t:.1f} s", flush=True)
+        return s
+    raise SystemExit(f"unknown variant {name!r}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=30)
+    ap.add_argument("--variants", default="base,cudnn_benchmark,compile,compile_bf16")
+    ap.add_argument("--encoder", default="vit_base_patch16_clip_224.openai")
+    args = ap.parse_args()
+    from umi_policy.bench import _pct, bench_policy, example_obs
+
+    out = Path(os.environ.get("OUT", "/tmp/out"))
+    out.mkdir(parents=True, exist_ok=True)
+    policy = bench_policy(args.encoder, 64)
+    obs = example_obs(policy)
+    result: dict = {"gpu": torch.cuda.get_device_name(), "torch": torch.__version__,
+                    "command": f"python tools/device/policy_profile.py --runs {args.runs} --variants {args.variants}"}
+    result["profile"] = kernel_profile(policy, obs)
+    print(json.dumps(result["profile"])[:3000], flush=True)
+    samplers, errors = {}, {}
+    for name in args.variants.split(","):
+        try:
+            samplers[name] = build(name, policy, obs)
+        except Exception as e:  # one failing variant must not cost the others
+            errors[name] = f"{type(e).__name__}: {str(e)[:400]}"
+            print(f"{name} failed: {errors[name]}", flush=True)
+    times = {k: [] for k in samplers}
+    for _ in range(args.runs):
+        for name, s in samplers.items():
+            torch.cuda.synchronize()
+            t = time.perf_counter()
+            s(obs)
+            torch.cuda.synchronize()
+            times[name].append((time.perf_counter() - t) * 1e3)
+    ref = samplers["base"](obs, torch.Generator(device="cuda").manual_seed(3)) if "base" in samplers else None
+    result["variants"] = {}
+    for name, s in samplers.items():
+        row = _pct(times[name])
+        if ref is not None:
+            row["max_abs_vs_base"] = float((s(obs, torch.Generator(device="cuda").manual_seed(3)) - ref).abs().max())
+        result["variants"][name] = row
+    result["errors"] = errors
+    (out / "policy_profile.json").write_text(json.dumps(result, indent=1))
+    print(json.dumps(result["variants"]), flush=True)
