@@ -117,18 +117,20 @@ def _sched_variant(realtime: bool):
     return edit
 
 
-def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = COMPOSE_SIM) -> dict:
+def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = COMPOSE_SIM,
+                        overrides: list[str] | None = None) -> dict:
     """The whole sim stack (compose/sim.yaml: sim with its camera, odom, wbc, replay policy, recorder) tracking a
     toss for ``seconds``, twice: time-sharing, then with the WBC and the simulator at real-time priority. Per run:
     the control path (a joint state's send -> the command answering it received, one host clock) and the WBC's
-    50 Hz period jitter (its status), from umi_wbc.simloop."""
+    50 Hz period jitter (its status), from umi_wbc.simloop. ``overrides``: compose overrides for both runs (e.g.
+    ``sim.camera_rate_hz=0`` on a machine that cannot render)."""
     import os
     import tempfile
 
     from umi_core.launcher import STATE_DIR_ENV
     from umi_wbc.simloop import isolated_copy, run_episode
 
-    out: dict = {"compose": str(compose), "seconds": seconds}
+    out: dict = {"compose": str(compose), "seconds": seconds, "overrides": list(overrides or [])}
     with tempfile.TemporaryDirectory() as tmp:
         saved = os.environ.get(STATE_DIR_ENV)
         os.environ[STATE_DIR_ENV] = str(Path(tmp) / "state")
@@ -136,7 +138,7 @@ def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = COMPOSE_SIM
             for name, realtime in (("timesharing", False), ("realtime", True)):
                 path = isolated_copy(compose, Path(tmp) / name, _sched_variant(realtime))
                 ep = run_episode(path, Path(tmp) / name, timeout_s=seconds + 60.0,
-                                 overrides=[f"policy.generate.duration_s={seconds:g}"]).summary
+                                 overrides=[f"policy.generate.duration_s={seconds:g}", *(overrides or [])]).summary
                 if not ep["tracking_started"]:
                     raise RuntimeError(f"the WBC never tracked ({name}): {ep['events']}")
                 out[name] = {k: ep.get(k) for k in ("control_path_p50_ms", "control_path_p99_ms",

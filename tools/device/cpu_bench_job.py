@@ -16,9 +16,24 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import traceback
 from dataclasses import asdict
 from pathlib import Path
+
+
+def _can_render_egl() -> bool:
+    """The sim's wrist camera renders offscreen; that machine may or may not have a working EGL. If it does, the
+    stack runs as compose/sim.yaml says (MUJOCO_GL=egl for every child); if not, without the camera."""
+    probe = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\\'1\\'/>"
+             "</worldbody></mujoco>'); r = mujoco.Renderer(m, 64, 64); r.update_scene(mujoco.MjData(m)); r.render()")
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    ok = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, timeout=60).returncode == 0
+    if ok:
+        os.environ["MUJOCO_GL"] = "egl"
+    print(f"EGL rendering: {'works' if ok else 'not available; the stack runs without the camera'}", flush=True)
+    return ok
 
 
 def main() -> None:
@@ -53,7 +68,17 @@ def main() -> None:
     if "stack" in parts:
         from umi_wbc.bench import run_wbc_stack_bench
 
-        run("wbc_stack", lambda: run_wbc_stack_bench(args.stack_s, "compose/sim.yaml"))
+        overrides = [] if _can_render_egl() else ["sim.camera_rate_hz=0"]
+        result["stack_overrides"] = overrides  # said beside the numbers: without a camera, one load fewer
+        run("wbc_stack", lambda: run_wbc_stack_bench(args.stack_s, "compose/sim.yaml", overrides))
+        if "error" in result["wbc_stack"]:  # the services' own words on why, since the machine is gone after
+            from umi_core import launcher
+            from umi_core.compose import load
+
+            logs = launcher.composition_dir(load("compose/sim.yaml", check_params=False).name) / "logs"
+            result["wbc_stack"]["log_tails"] = {p.name: p.read_text(errors="replace")[-1500:]
+                                                for p in sorted(logs.glob("*.log"))}
+            (out_dir / "cpu_bench.json").write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":
