@@ -7,8 +7,9 @@ writes $OUT/policy_profile.json:
   tells whether the graphed loop is bound by kernel time (a faster kernel helps) or by the gaps between small
   kernels (fewer kernels, i.e. fusion, helps); the top kernels by time.
 - ``variants``: p50/p99 of the CUDA-graphed sampler as it is (``base``), with cuDNN's autotuner on
-  (``cudnn_benchmark``), with the U-Net and encoder compiled by TorchInductor under the graph (``compile``,
-  ``compile_bf16``), measured in alternating rounds in this one process; each variant's largest deviation from
+  (``cudnn_benchmark``), with the U-Net's convolutions as matrix products (``matmul_conv``), with the U-Net and
+  encoder compiled by TorchInductor under the graph (``compile``, ``compile_bf16``, ``matmul_conv_compile``),
+  measured in alternating rounds in this one process; each variant's largest deviation from
   ``base``'s actions for the same noise.
 Same machine requirements as tools/device/policy_job.py (the .whl/ wheels for diffusers).
 """
@@ -47,6 +48,37 @@ def kernel_profile(policy, obs) -> dict:
                     for e in kernels[:20]]}
 
 
+class MatmulConv1d(torch.nn.Module):
+    """A Conv1d as one matrix product over unfolded windows (same weights, same result): at batch 1 and 16-64
+    steps a U-Net conv is a skinny GEMM that cuBLAS may run faster than cuDNN's convolution."""
+
+    def __init__(self, conv: torch.nn.Conv1d):
+        super().__init__()
+        o, i, k = conv.weight.shape
+        self.k, self.stride, self.pad = k, conv.stride[0], conv.padding[0]
+        self.weight = torch.nn.Parameter(conv.weight.detach().reshape(o, i * k).t().contiguous(), requires_grad=False)
+        self.bias = conv.bias
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.pad:
+            x = torch.nn.functional.pad(x, (self.pad, self.pad))
+        cols = x.unfold(2, self.k, self.stride)  # (B, I, T, K)
+        b, i, t, k = cols.shape
+        y = cols.permute(0, 2, 1, 3).reshape(b, t, i * k) @ self.weight  # (B, T, O)
+        if self.bias is not None:
+            y = y + self.bias
+        return y.transpose(1, 2)
+
+
+def matmul_convs(module: torch.nn.Module) -> torch.nn.Module:
+    for name, child in module.named_children():
+        if type(child) is torch.nn.Conv1d and child.groups == 1 and child.dilation[0] == 1:
+            setattr(module, name, MatmulConv1d(child))
+        else:
+            matmul_convs(child)
+    return module
+
+
 def build(name: str, policy, obs):
     from umi_policy.fast import Sampler
 
@@ -66,13 +98,20 @@ def build(name: str, policy, obs):
         s = Sampler(p, obs, graph=True, bf16=name == "compile_bf16")
         print(f"{name}: built in {time.perf_counter() - t:.1f} s", flush=True)
         return s
+    if name in ("matmul_conv", "matmul_conv_compile"):
+        p = copy.deepcopy(policy)
+        matmul_convs(p.model)
+        if name.endswith("compile"):
+            p.model = torch.compile(p.model, dynamic=False)
+            p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False)
+        return Sampler(p, obs, graph=True)
     raise SystemExit(f"unknown variant {name!r}")
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=30)
-    ap.add_argument("--variants", default="base,cudnn_benchmark,compile,compile_bf16")
+    ap.add_argument("--variants", default="base,cudnn_benchmark,matmul_conv,compile,compile_bf16,matmul_conv_compile")
     ap.add_argument("--encoder", default="vit_base_patch16_clip_224.openai")
     args = ap.parse_args()
     from umi_policy.bench import _pct, bench_policy, example_obs
