@@ -439,6 +439,13 @@ class WbcEnv(VecEnv):
         self._sigma_level = torch.tensor([int(v) for v in state["sigma_level"]], dtype=torch.long, device=self.device)
         self.err_ema = torch.tensor(state["err_ema"], dtype=torch.float32, device=self.device)
 
+    def curriculum_tensors(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(error EMA (2,), levels (2,)) on the device, as they are (ranks agree on them: umi_wbc.train.dist)."""
+        return self.err_ema, self._sigma_level
+
+    def set_curriculum_tensors(self, err_ema: torch.Tensor, level: torch.Tensor) -> None:
+        self.err_ema, self._sigma_level = err_ema.to(self.err_ema), level.to(self._sigma_level)
+
     def _step_curriculum(self, any_reset: torch.Tensor) -> None:
         """One level up per axis when its error EMA is below the next level's threshold, at steps with a reset."""
         levels = []

@@ -16,8 +16,26 @@ import torch
 
 from umi_traj.trajset import TrajectorySet
 from umi_wbc.controller import controller_metadata
+from umi_wbc.train import dist
 from umi_wbc.train.config import Variant, env_config, ppo_config
 from umi_wbc.train.env import WbcEnv
+
+
+def _runner_class():
+    """rsl-rl's OnPolicyRunner, its process group made by umi_wbc.train.dist: rsl-rl's own set-up insists on
+    NCCL and a CUDA device, and the CPU (gloo) path is the one CI can run. One process alone: as rsl-rl's."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    class Runner(OnPolicyRunner):
+        def _configure_multi_gpu(self) -> None:
+            r = dist.current()
+            self.gpu_world_size, self.is_distributed = r.world_size, r.distributed
+            self.gpu_local_rank, self.gpu_global_rank = r.local_rank, r.rank
+            self.cfg["multi_gpu"] = ({"global_rank": r.rank, "local_rank": r.local_rank, "world_size": r.world_size}
+                                     if r.distributed else None)
+            dist.init(self.device, r)
+
+    return Runner
 
 
 def make_env(trajectories: str | Path, variant: Variant, num_envs: int, device: str, seed: int = 0,
@@ -49,16 +67,22 @@ class _IterationLog:
     """One JSON line per PPO iteration in <run>/metrics.jsonl (curves without TensorBoard: umi wbc curves), and
     progress(done, total, pos err, orn err) for the CLI's bar. Hooks rsl-rl's own per-iteration log call."""
 
-    def __init__(self, runner, path: Path, total: int, progress=None):
+    def __init__(self, runner, path: Path | None, total: int, progress=None, rank: dist.Rank | None = None):
         self.runner, self.progress, self.t0 = runner, progress, time.perf_counter()
+        self.rank = rank or dist.Rank()
         self.done, self.total, self.collect_s = 0, total, 0.0
-        self.file = path.open("a")
+        self.file = path.open("a") if path is not None else None  # rank 0's alone
         self._log = runner.logger.log
         runner.logger.log = self
 
     def __call__(self, *args, **kwargs):
         self._log(*args, **kwargs)
         env, lg = self.runner.env, self.runner.logger
+        dist.agree_curriculum(env, self.rank)  # every rank, every iteration: one curriculum
+        self.done += 1
+        self.collect_s += kwargs["collect_time"]
+        if self.file is None:
+            return
         row = {
             "it": kwargs["it"], "wall_s": round(time.perf_counter() - self.t0, 3),
             "collect_s": round(kwargs["collect_time"], 4), "learn_s": round(kwargs["learn_time"], 4),
@@ -71,8 +95,6 @@ class _IterationLog:
         }
         self.file.write(json.dumps(row) + "\n")
         self.file.flush()
-        self.done += 1
-        self.collect_s += kwargs["collect_time"]
         if self.progress is not None:
             self.progress(self.done, self.total, row["pos_err_m"], row["orn_err_rad"])
 
@@ -91,18 +113,24 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
           progress=None) -> dict:
-    """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations)."""
-    from rsl_rl.runners import OnPolicyRunner
+    """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
 
+    Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
+    (umi_wbc.train.dist): its device, seed and share of `num_envs` follow from its rank; rank 0 writes."""
+    rank = dist.current()
+    device = dist.rank_device(device, rank)
+    dist.init(device, rank)
+    local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
-    env = make_env(trajectories, variant, num_envs, device, seed)
+    env = make_env(trajectories, variant, local_envs, device, seed + rank.rank)
     train_cfg = ppo_config(num_steps_per_env=num_steps_per_env, max_iterations=iterations, fast=fast)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "config.json").write_text(json.dumps({
-        "variant": variant, "trajectories": str(trajectories), "num_envs": num_envs, "seed": seed,
-        "env": asdict(env.cfg), "ppo": train_cfg}, indent=1, default=str))
-    runner = OnPolicyRunner(env, train_cfg, log_dir=str(out_dir), device=device)
-    log = _IterationLog(runner, out_dir / "metrics.jsonl", iterations, progress)
+    if rank.main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "config.json").write_text(json.dumps({
+            "variant": variant, "trajectories": str(trajectories), "num_envs": num_envs, "seed": seed,
+            "world_size": rank.world_size, "env": asdict(env.cfg), "ppo": train_cfg}, indent=1, default=str))
+    runner = _runner_class()(env, train_cfg, log_dir=str(out_dir) if rank.main else None, device=device)
+    log = _IterationLog(runner, out_dir / "metrics.jsonl" if rank.main else None, iterations, progress, rank)
     _save_curriculum_with_checkpoints(runner, env)
     if resume is not None:
         infos = runner.load(str(resume))
@@ -117,22 +145,27 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         runner.learn(chunk, init_at_random_ep_len=resume is None and done == 0)
         runner.current_learning_iteration += 1
         done += chunk
-        if max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s:
+        if dist.rank0_decides(max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s, device, rank):
             break
-    log.file.close()
+    if log.file is not None:
+        log.file.close()
     wall_s = time.perf_counter() - t0
+    digests = dist.compare_weights([runner.alg.actor, runner.alg.critic], rank)
     total_iterations = runner.current_learning_iteration
-    env_steps = done * num_steps_per_env * num_envs
-    export_controller(runner, env, out_dir, variant=variant, iterations=total_iterations,
-                      trajectories=str(trajectories), env_steps=env_steps, train_wall_s=wall_s)
+    env_steps = done * num_steps_per_env * local_envs * rank.world_size
     result = {"out_dir": str(out_dir), "variant": variant, "iterations": total_iterations, "this_run_iterations": done,
               "wall_s": wall_s, "env_steps": env_steps, "env_steps_per_s": env_steps / wall_s,
               "collect_env_steps_per_s": env_steps / max(log.collect_s, 1e-9),
               "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1]),
-              "sigma_level": list(env.sigma_level), "device": device, "num_envs": num_envs}
-    (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
+              "sigma_level": list(env.sigma_level), "device": device, "num_envs": num_envs,
+              "world_size": rank.world_size, "envs_per_rank": local_envs, "rank_weight_digests": digests}
+    if rank.main:
+        export_controller(runner, env, out_dir, variant=variant, iterations=total_iterations,
+                          trajectories=str(trajectories), env_steps=env_steps, train_wall_s=wall_s)
+        (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
     if torch.cuda.is_available():
         torch.cuda.synchronize()
+    dist.finish(rank)
     return result
 
 

@@ -30,15 +30,34 @@ def train(
     resume: Annotated[Path | None, typer.Option(help="an rsl-rl checkpoint (model_<it>.pt) to continue")] = None,
     minutes: Annotated[float | None, typer.Option(help="stop at the first checkpoint after this wall-clock time")]
     = None,
+    gpus: Annotated[int, typer.Option(min=1, help="ranks on this host, one per GPU (with --device cpu: gloo "
+                                                  "processes); --envs is their total")] = 1,
     as_json: JsonOpt = False,
 ) -> None:
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
     if variant not in VARIANTS:
         fail(f"unknown variant {variant!r}: use one of {', '.join(VARIANTS)}")
     try:
+        from umi_wbc.train import dist
         from umi_wbc.train.train import train as run_train
     except ImportError as exc:
         fail(f"training needs the sim and train extras ({exc}): pip install -e '.[sim,train]'")
+    rank = dist.current()
+    if gpus > 1 and not rank.distributed:  # this process starts the ranks, each runs this command with gpus=1
+        if envs % gpus:
+            fail(f"--envs {envs} does not split evenly over {gpus} ranks: give a multiple of {gpus}")
+        argv = ["wbc", "train", "-t", str(trajectories), "-o", str(out), "--variant", variant,
+                "--iterations", str(iterations), "--envs", str(envs), "--device", device,
+                "--steps-per-env", str(steps_per_env), "--seed", str(seed)]
+        argv += ["--resume", str(resume)] if resume is not None else []
+        argv += ["--minutes", str(minutes)] if minutes is not None else []
+        argv += ["--json"] if as_json else []
+        try:
+            code = dist.launch(gpus, device, argv)
+        except ValueError as exc:
+            fail(str(exc))
+        raise typer.Exit(code)
+    as_json = as_json or not rank.main  # one progress bar: rank 0's
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from umi_traj.trajset import TrajectoryFormatError
@@ -60,6 +79,8 @@ def train(
                                progress=progress)
     except TrajectoryFormatError as exc:
         fail(str(exc))
+    if not rank.main:
+        return
     if as_json:
         print(json.dumps(result))
     else:
