@@ -41,6 +41,7 @@ def test_two_gloo_ranks_keep_identical_weights_and_resume(toss_file, tmp_path):
     first = torch.load(run / "model_1.pt", weights_only=False)
     resumed = _train(toss_file, run, "--iterations", "1", "--resume", str(run / "model_1.pt"))
     assert resumed["iterations"] == 3 and resumed["rank_weight_digests"][0] == resumed["rank_weight_digests"][1]
+    assert resumed["env_steps"] == 3 * 4 * 4 and resumed["this_run_env_steps"] == 1 * 4 * 4
     assert resumed["rank_weight_digests"][0] != digests[0]  # it trained on
     assert (run / "model_2.pt").is_file() and first["iter"] == 1
 

@@ -152,16 +152,21 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     wall_s = time.perf_counter() - t0
     digests = dist.compare_weights([runner.alg.actor, runner.alg.critic], rank)
     total_iterations = runner.current_learning_iteration
-    env_steps = done * num_steps_per_env * local_envs * rank.world_size
+    steps_per_iteration = num_steps_per_env * local_envs * rank.world_size
+    # env_steps: the whole run's (a resumed run's earlier iterations included; what the controller was trained
+    # with); the rates: this process's iterations.
+    env_steps, this_run_steps = total_iterations * steps_per_iteration, done * steps_per_iteration
     result = {"out_dir": str(out_dir), "variant": variant, "iterations": total_iterations, "this_run_iterations": done,
-              "wall_s": wall_s, "env_steps": env_steps, "env_steps_per_s": env_steps / wall_s,
-              "collect_env_steps_per_s": env_steps / max(log.collect_s, 1e-9),
+              "wall_s": wall_s, "env_steps": env_steps, "this_run_env_steps": this_run_steps,
+              "env_steps_per_s": this_run_steps / wall_s,
+              "collect_env_steps_per_s": this_run_steps / max(log.collect_s, 1e-9),
               "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1]),
               "sigma_level": list(env.sigma_level), "device": device, "num_envs": num_envs,
               "world_size": rank.world_size, "envs_per_rank": local_envs, "rank_weight_digests": digests}
     if rank.main:
         export_controller(runner, env, out_dir, variant=variant, iterations=total_iterations,
-                          trajectories=str(trajectories), env_steps=env_steps, train_wall_s=wall_s)
+                          trajectories=str(trajectories), env_steps=env_steps, train_wall_s=wall_s,
+                          resumed_from=str(resume) if resume is not None else None)
         (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
     if torch.cuda.is_available():
         torch.cuda.synchronize()
