@@ -148,12 +148,22 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
     from umi_traj.generators import generate
     from umi_traj.replay_buffer import UMI_FPS, open_replay_buffer
 
+    def read(path):
+        with open_replay_buffer(path) as root:
+            return root["meta"]["episode_ends"][:], {k: root["data"][k][:] for k in root["data"].array_keys()}
+
     out = umi_cli("policy", "demos", "-o", str(tmp_path / "demos.zarr.zip"), "--kind", "pick", "--count", "2",
                   "--image-px", "32", "--duration", "2", timeout_s=300)
     assert out.returncode == 0, out.stderr
-    with open_replay_buffer(tmp_path / "demos.zarr.zip") as root:
-        ends = root["meta"]["episode_ends"][:]
-        data = {k: root["data"][k][:] for k in root["data"].array_keys()}
+    ends, data = read(tmp_path / "demos.zarr.zip")
+    assert not list(tmp_path.glob("*.partial"))  # the writer's working directory is gone
+    # Two worker processes write the same dataset, in the same order.
+    out = umi_cli("policy", "demos", "-o", str(tmp_path / "par.zarr.zip"), "--kind", "pick", "--count", "2",
+                  "--image-px", "32", "--duration", "2", "--workers", "2", timeout_s=300)
+    assert out.returncode == 0, out.stderr
+    par_ends, par = read(tmp_path / "par.zarr.zip")
+    assert list(par_ends) == list(ends) and sorted(par) == sorted(data)
+    assert all(np.array_equal(par[k], data[k]) for k in data)
     n = int(np.floor(2.0 * UMI_FPS)) + 1
     assert list(ends) == [n, 2 * n] and data["camera0_rgb"].shape == (2 * n, 32, 32, 3)
     ts = generate("pick", count=2, seed=0, duration_s=2.0)

@@ -229,3 +229,37 @@ def test_cli_malformed_inputs_give_one_sentence(tmp_path):
     line = _one_sentence_error(umi_cli("traj", "import", str(evil), "-o", str(tmp_path / "e.npz"), "--format",
                                        "umi-on-legs"))
     assert "refused to load" in line
+
+
+def test_replay_buffer_writer_appends_episodes_one_at_a_time(tmp_path):
+    from umi_traj.replay_buffer import (
+        ReplayBufferError,
+        ReplayBufferWriter,
+        encode_frames,
+        episode_bounds,
+        open_replay_buffer,
+    )
+
+    rng = np.random.default_rng(0)
+    eps = [{"robot0_eef_pos": rng.normal(size=(n, 3)), "camera0_rgb": rng.integers(0, 255, (n, 8, 8, 3), np.uint8)}
+           for n in (5, 3, 4)]
+    path = tmp_path / "d.zarr.zip"
+    with ReplayBufferWriter(path) as w:
+        w.append(eps[0])
+        w.append({**eps[1], "camera0_rgb": encode_frames(eps[1]["camera0_rgb"])})  # encoded elsewhere
+        w.append(eps[2])
+        with pytest.raises(ReplayBufferError, match="episode 3 has keys"):
+            w.append({"robot0_eef_pos": np.zeros((2, 3))})
+    with open_replay_buffer(path) as root:
+        assert episode_bounds(root, path) == [(0, 5), (5, 8), (8, 12)]
+        pos, rgb = root["data"]["robot0_eef_pos"][:], root["data"]["camera0_rgb"][:]
+    assert np.allclose(pos, np.concatenate([e["robot0_eef_pos"] for e in eps]).astype(np.float32))
+    # JPEG-XL at UMI's level is lossy but close; every frame is where it belongs.
+    truth = np.concatenate([e["camera0_rgb"] for e in eps]).astype(np.float32)
+    assert rgb.shape == (12, 8, 8, 3) and np.abs(rgb - truth).mean() < 8.0
+    assert np.abs(rgb[7] - truth[7]).mean() < np.abs(rgb[7] - truth[6]).mean()
+    # An error inside the block leaves neither a dataset nor the working directory.
+    with pytest.raises(RuntimeError), ReplayBufferWriter(tmp_path / "e.zarr.zip") as w:
+        w.append(eps[0])
+        raise RuntimeError("producer failed")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.zarr.zip"]

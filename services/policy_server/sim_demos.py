@@ -14,6 +14,9 @@ frame sits at base_start's offset ahead of it.
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +24,7 @@ import numpy as np
 from umi_policy.pose_repr import pose_from_quat
 from umi_sim.model import RobotModel  # first: umi_sim chooses headless EGL before MuJoCo is imported
 from umi_traj.generators import generate
-from umi_traj.replay_buffer import UMI_FPS, write_replay_buffer
+from umi_traj.replay_buffer import UMI_FPS, ReplayBufferWriter, encode_frames
 from umi_traj.rotations import quat_from_matrix, quat_to_rotvec
 from umi_traj.trajset import resample
 
@@ -83,29 +86,61 @@ class DemoRenderer:
         self.renderer.close()
 
 
+_worker_renderer: DemoRenderer | None = None
+
+
+def _start_worker(image_px: int) -> None:
+    global _worker_renderer
+    _worker_renderer = DemoRenderer(image_px)
+
+
+def _episode(job: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]) -> dict:
+    """One demonstration: the motion resampled at ``fps``, rendered and JPEG-XL-encoded (in the worker: encoding
+    is the slow part), with UMI's low-dim keys."""
+    time_s, pos_m, quat_wxyz, width_m, fps = job
+    t = np.arange(int(np.floor(time_s[-1] * fps)) + 1) / fps
+    s = resample(time_s, pos_m, quat_wxyz, width_m, t)
+    poses = pose_from_quat(s.pos_m, s.quat_wxyz)
+    frames = encode_frames(np.stack([_worker_renderer.render(p) for p in poses]))
+    rotvec = quat_to_rotvec(quat_from_matrix(poses[:, :3, :3]))
+    start = np.concatenate((s.pos_m[0], rotvec[0]))
+    end = np.concatenate((s.pos_m[-1], rotvec[-1]))
+    n = len(t)
+    return {"robot0_eef_pos": s.pos_m, "robot0_eef_rot_axis_angle": rotvec,
+            "robot0_gripper_width": s.gripper_width_m[:, None],
+            "robot0_demo_start_pose": np.repeat(start[None], n, 0),
+            "robot0_demo_end_pose": np.repeat(end[None], n, 0), "camera0_rgb": frames}
+
+
+@contextlib.contextmanager
+def _rendered(jobs: list, image_px: int, workers: int) -> Iterator:
+    """The jobs' episodes in order: here (one worker) or from a pool of processes."""
+    if workers == 1:
+        _start_worker(image_px)
+        try:
+            yield map(_episode, jobs)
+        finally:
+            _worker_renderer.close()
+        return
+    # spawn, not fork: a forked child would share the parent's MuJoCo/EGL state.
+    with multiprocessing.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_start_worker,
+                                                   initargs=(image_px,)) as pool:
+        yield pool.imap(_episode, jobs)
+
+
 def generate_demos(kind: str, count: int, out: str | Path, *, seed: int = 0, image_px: int = 224,
-                   duration_s: float | None = None, fps: float = UMI_FPS, progress=None) -> Path:
-    """``count`` demonstrations of ``kind`` into ``out`` (a dataset.zarr.zip)."""
+                   duration_s: float | None = None, fps: float = UMI_FPS, workers: int = 1,
+                   progress=None) -> Path:
+    """``count`` demonstrations of ``kind`` into ``out`` (a dataset.zarr.zip), rendered and encoded by
+    ``workers`` processes (each with its own headless renderer), written in order one at a time: the same
+    dataset for any number of workers, and memory for a few episodes, not the whole set."""
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     ts = generate(kind, count=count, seed=seed, duration_s=duration_s)
-    renderer = DemoRenderer(image_px)
-    episodes = []
-    try:
-        for k in range(len(ts)):
-            tr = ts[k]
-            t = np.arange(int(np.floor(tr.time_s[-1] * fps)) + 1) / fps
-            s = resample(tr.time_s, tr.pos_m, tr.quat_wxyz, tr.gripper_width_m, t)
-            poses = pose_from_quat(s.pos_m, s.quat_wxyz)
-            frames = np.stack([renderer.render(p) for p in poses])
-            rotvec = quat_to_rotvec(quat_from_matrix(poses[:, :3, :3]))
-            start = np.concatenate((s.pos_m[0], rotvec[0]))
-            end = np.concatenate((s.pos_m[-1], rotvec[-1]))
-            n = len(t)
-            episodes.append({"robot0_eef_pos": s.pos_m, "robot0_eef_rot_axis_angle": rotvec,
-                             "robot0_gripper_width": s.gripper_width_m[:, None],
-                             "robot0_demo_start_pose": np.repeat(start[None], n, 0),
-                             "robot0_demo_end_pose": np.repeat(end[None], n, 0), "camera0_rgb": frames})
+    jobs = [(tr.time_s, tr.pos_m, tr.quat_wxyz, tr.gripper_width_m, fps) for tr in (ts[k] for k in range(len(ts)))]
+    with ReplayBufferWriter(out) as writer, _rendered(jobs, image_px, workers) as episodes:
+        for done, ep in enumerate(episodes, 1):
+            writer.append(ep)
             if progress is not None:
-                progress(k + 1, len(ts))
-    finally:
-        renderer.close()
-    return write_replay_buffer(out, episodes)
+                progress(done, len(jobs))
+    return Path(out)

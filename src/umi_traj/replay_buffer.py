@@ -6,13 +6,17 @@
                         (T, H, W, 3) uint8, JPEG-XL (imagecodecs' numcodecs codec), one frame per chunk
 
 Reading needs imagecodecs' codecs registered before zarr opens an image array; ``open_replay_buffer`` does that.
-``write_replay_buffer`` writes the same layout (our simulated demonstrations, tests).
+``ReplayBufferWriter`` / ``write_replay_buffer`` write the same layout, one episode at a time (our simulated
+demonstrations, tests).
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Sequence
+import shutil
+import zipfile
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -85,36 +89,127 @@ def episode_bounds(root: Any, path: str | Path) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
-def write_replay_buffer(path: str | Path, episodes: Sequence[dict[str, np.ndarray]]) -> Path:
-    """Episodes (each a dict of time-major arrays with the same keys) into a dataset.zarr.zip as UMI writes one:
-    uint8 (T, H, W, 3) arrays as JPEG-XL one frame per chunk, everything else uncompressed float32."""
-    zarr = _zarr()
+@dataclass(frozen=True)
+class EncodedFrames:
+    """Camera frames already compressed as a replay buffer stores them: one JPEG-XL chunk per (H, W, 3) frame.
+    Encoding is the slow part of writing a dataset (~25 ms per 224 px frame, 4x the rendering), so a parallel
+    producer encodes in its workers and the writer only stores the bytes."""
+
+    frame_shape: tuple[int, int, int]
+    chunks: list[bytes]
+
+    def __len__(self) -> int:
+        return len(self.chunks)
+
+
+def encode_frames(frames: np.ndarray) -> EncodedFrames:
+    """(T, H, W, 3) uint8 -> EncodedFrames, with the codec and level the writer declares for image arrays."""
+    _zarr()
     from imagecodecs.numcodecs import Jpegxl
 
-    if not episodes:
-        raise ReplayBufferError("no episodes to write")
-    keys = sorted(episodes[0])
-    for k, ep in enumerate(episodes):
-        if sorted(ep) != keys:
-            raise ReplayBufferError(f"episode {k} has keys {sorted(ep)}, episode 0 has {keys}")
-        if len({len(v) for v in ep.values()}) != 1:
-            lengths = {n: len(v) for n, v in ep.items()}
+    if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+        raise ReplayBufferError(f"camera frames must be (T, H, W, 3) uint8, got {frames.dtype} {frames.shape}")
+    codec = Jpegxl(level=JPEGXL_LEVEL)
+    return EncodedFrames(tuple(frames.shape[1:]), [bytes(codec.encode(f[None])) for f in frames])
+
+
+class ReplayBufferWriter:
+    """Episodes appended one at a time into a dataset.zarr.zip as UMI writes one: uint8 (T, H, W, 3) arrays (or
+    EncodedFrames) as JPEG-XL one frame per chunk, everything else uncompressed float32. Memory: one episode.
+
+    It grows a zarr directory next to the target (``<name>.partial``) and zips it on ``close()``: a zip entry
+    cannot be rewritten, and growing arrays rewrite their metadata. ``with ReplayBufferWriter(p) as w: ...``
+    closes it; an exception inside leaves no dataset (and no partial directory)."""
+
+    def __init__(self, path: str | Path):
+        self._zarr = _zarr()
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._dir = self.path.with_name(self.path.name + ".partial")
+        shutil.rmtree(self._dir, ignore_errors=True)
+        self._store = self._zarr.DirectoryStore(str(self._dir))
+        root = self._zarr.group(store=self._store)
+        self._data, self._meta = root.create_group("data"), root.create_group("meta")
+        self._keys: list[str] | None = None
+        self._ends: list[int] = []
+
+    @property
+    def episodes(self) -> int:
+        return len(self._ends)
+
+    def append(self, episode: dict[str, np.ndarray | EncodedFrames]) -> None:
+        from imagecodecs.numcodecs import Jpegxl
+
+        k = len(self._ends)
+        keys = sorted(episode)
+        if self._keys is None:
+            self._keys = keys
+        elif keys != self._keys:
+            raise ReplayBufferError(f"episode {k} has keys {keys}, episode 0 has {self._keys}")
+        lengths = {n: len(v) for n, v in episode.items()}
+        if len(set(lengths.values())) != 1:
             raise ReplayBufferError(f"episode {k}: its arrays differ in length ({lengths})")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    ends = np.cumsum([len(next(iter(ep.values()))) for ep in episodes]).astype(np.int64)
-    store = zarr.ZipStore(str(path), mode="w")
-    try:
-        root = zarr.group(store=store)
-        data, meta = root.create_group("data"), root.create_group("meta")
-        meta.array("episode_ends", ends, compressor=None)
+        rows = next(iter(lengths.values()))
+        start = self._ends[-1] if self._ends else 0
         for key in keys:
-            col = np.concatenate([ep[key] for ep in episodes])
-            if col.dtype == np.uint8 and col.ndim == 4:
-                data.array(key, col, chunks=(1, *col.shape[1:]), compressor=Jpegxl(level=JPEGXL_LEVEL))
+            value = episode[key]
+            if isinstance(value, np.ndarray) and value.dtype == np.uint8 and value.ndim == 4:
+                value = encode_frames(value)
+            if isinstance(value, EncodedFrames):
+                if key not in self._data:
+                    self._data.create(key, shape=(0, *value.frame_shape), chunks=(1, *value.frame_shape),
+                                      dtype=np.uint8, compressor=Jpegxl(level=JPEGXL_LEVEL))
+                arr = self._data[key]
+                if arr.shape[1:] != value.frame_shape:
+                    raise ReplayBufferError(f"episode {k}: {key} frames are {value.frame_shape}, earlier ones "
+                                            f"{arr.shape[1:]}")
+                arr.resize(start + rows, *value.frame_shape)
+                sep = ".0" * len(value.frame_shape)
+                for i, chunk in enumerate(value.chunks):  # chunk (row, 0, 0, 0): zarr v2's key for that frame
+                    self._store[f"{arr.path}/{start + i}{sep}"] = chunk
             else:
-                col = col.astype(np.float32)
-                data.array(key, col, chunks=col.shape, compressor=None)
-    finally:
-        store.close()
-    return path
+                col = np.asarray(value, dtype=np.float32)
+                if key not in self._data:
+                    self._data.create(key, shape=(0, *col.shape[1:]), chunks=(2**16, *col.shape[1:]),
+                                      dtype=np.float32, compressor=None)
+                self._data[key].append(col)
+        self._ends.append(start + rows)
+
+    def close(self) -> Path:
+        if not self._ends:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            raise ReplayBufferError("no episodes to write")
+        self._meta.array("episode_ends", np.asarray(self._ends, dtype=np.int64), compressor=None)
+        tmp = self.path.with_name(self.path.name + ".zipping")
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as z:  # as zarr's ZipStore
+            for f in sorted(self._dir.rglob("*")):
+                if f.is_file():
+                    z.write(f, f.relative_to(self._dir).as_posix())
+        tmp.replace(self.path)
+        shutil.rmtree(self._dir, ignore_errors=True)
+        return self.path
+
+    def abort(self) -> None:
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def __enter__(self) -> ReplayBufferWriter:
+        return self
+
+    def __exit__(self, exc_type, *_exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def write_replay_buffer(path: str | Path, episodes: Iterable[dict[str, np.ndarray | EncodedFrames]]) -> Path:
+    """Episodes (each a dict of time-major arrays with the same keys) into a dataset.zarr.zip as UMI writes one
+    (ReplayBufferWriter; an iterable is consumed one episode at a time)."""
+    writer = ReplayBufferWriter(path)
+    try:
+        for ep in episodes:
+            writer.append(ep)
+    except BaseException:
+        writer.abort()
+        raise
+    return writer.close()

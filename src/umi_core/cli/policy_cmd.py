@@ -118,6 +118,7 @@ def demos(
     image_px: Annotated[int, typer.Option(help="square image size (UMI: 224)")] = 224,
     duration: Annotated[float | None, typer.Option(help="seconds per demonstration (default: the motion's own)")]
     = None,
+    workers: Annotated[int, typer.Option(min=1, help="processes rendering and encoding (e.g. the CPU count)")] = 1,
 ) -> None:
     """Simulated demonstrations in UMI's dataset format: scripted motions seen from the wrist camera in our
     scene (rendered headless), for running the policy pipeline end to end."""
@@ -135,7 +136,7 @@ def demos(
         job = bar.add_task(f"rendering {count} {kind} demonstrations", total=count)
         try:
             path = generate_demos(kind, count, out, seed=seed, image_px=image_px, duration_s=duration,
-                                  progress=lambda done, _total: bar.update(job, completed=done))
+                                  workers=workers, progress=lambda done, _total: bar.update(job, completed=done))
         except (ValueError, RuntimeError) as exc:
             fail(str(exc).splitlines()[0])
     console.print(f"wrote {count} demonstrations to {path}")
