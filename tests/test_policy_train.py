@@ -125,6 +125,19 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     assert bad.returncode != 0 and "does not exist" in bad.stderr
 
 
+def test_data_loader_workers_train_on_the_same_batches(dataset, tmp_path):
+    from umi_policy.train import train
+
+    path, _ = dataset
+    losses = []
+    for workers in (0, 2):
+        out = tmp_path / f"w{workers}"
+        train(path, out, task="cup", cameras=(), steps=6, batch_size=16, log_every=2, device="cpu",
+              model_overrides={"down_dims": (32, 64)}, num_workers=workers)
+        losses.append([json.loads(line)["train_loss"] for line in (out / "metrics.jsonl").read_text().splitlines()])
+    assert len(losses[0]) == 3 and losses[0] == losses[1]
+
+
 def test_a_camera_policy_needs_timm_or_trains_with_it(dataset, tmp_path):
     from umi_policy.diffusion import PolicyConfigError
     from umi_policy.train import train

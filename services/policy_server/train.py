@@ -34,7 +34,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
           encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = 0.1, eval_every: int = 500,
           log_every: int = 50, device: str = "cpu", seed: int = 0, max_wall_s: float | None = None,
           fps: float = UMI_FPS, model_overrides: dict | None = None, action_rotation: str = "identity",
-          progress=None) -> dict:
+          num_workers: int = 0, progress=None) -> dict:
     settings = task_settings(task)
     ds = settings.down_sample_steps(fps)
     with open_replay_buffer(dataset) as root:
@@ -64,8 +64,14 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     base_lrs = [g["lr"] for g in opt.param_groups]
     ema = make_ema(policy)
     gen = torch.Generator().manual_seed(seed)
+    # Workers decode the JPEG-XL frames (each opens its own store: UmiDataset.__getstate__); on a GPU the
+    # images are what a step waits for.
+    loading = {"num_workers": num_workers, "persistent_workers": num_workers > 0,
+               "pin_memory": str(device).startswith("cuda")}
     loader = torch.utils.data.DataLoader(train_set, batch_size=batch_size, shuffle=True, drop_last=False,
-                                         generator=gen)
+                                         generator=gen, **loading)
+    val_loader = (torch.utils.data.DataLoader(val_set, batch_size=batch_size, **loading)
+                  if val_set is not None else None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = umi_config(cfg, down_sample_steps=ds, task=task, executed_steps=settings.executed_steps,
@@ -74,13 +80,13 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     t0, step, losses, val_loss = time.perf_counter(), 0, [], None
 
     def validate() -> float | None:
-        if val_set is None:
+        if val_loader is None:
             return None
         policy.eval()
         g = torch.Generator().manual_seed(1234)  # the same noise each time: comparable across steps
         total, count = 0.0, 0
         with torch.no_grad():
-            for obs, action in torch.utils.data.DataLoader(val_set, batch_size=batch_size):
+            for obs, action in val_loader:
                 obs = {k: v.to(device) for k, v in obs.items()}
                 total += float(policy.compute_loss(obs, action.to(device), generator=g)) * len(action)
                 count += len(action)

@@ -70,6 +70,7 @@ def train(
     seed: int = 0,
     action_rotation: Annotated[str, typer.Option(help="the action's 6D rotation: 'identity' (UMI) or 'range' "
                                                  "(bounded to the demonstrated rotations)")] = "identity",
+    workers: Annotated[int, typer.Option(min=0, help="data-loader processes decoding the images (0: none)")] = 0,
     as_json: JsonOpt = False,
 ) -> None:
     """Train the diffusion policy (UMI's recipe) and write a UMI-format checkpoint."""
@@ -93,7 +94,7 @@ def train(
         with console.status("training...") if not as_json else _nothing():
             result = run_train(dataset, out, task=task, cameras=cams, steps=steps, batch_size=batch_size, lr=lr,
                                device=device, seed=seed, max_wall_s=minutes * 60 if minutes else None,
-                               model_overrides=overrides, action_rotation=action_rotation)
+                               model_overrides=overrides, action_rotation=action_rotation, num_workers=workers)
     except (PolicyConfigError, ReplayBufferError, ValueError) as exc:
         fail(str(exc))
     if as_json:
