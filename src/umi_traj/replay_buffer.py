@@ -170,7 +170,7 @@ class ReplayBufferWriter:
             else:
                 col = np.asarray(value, dtype=np.float32)
                 if key not in self._data:
-                    self._data.create(key, shape=(0, *col.shape[1:]), chunks=(2**16, *col.shape[1:]),
+                    self._data.create(key, shape=(0, *col.shape[1:]), chunks=(1024, *col.shape[1:]),
                                       dtype=np.float32, compressor=None)
                 self._data[key].append(col)
         self._ends.append(start + rows)

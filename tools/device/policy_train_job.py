@@ -1,0 +1,82 @@
+"""Issue 6 item 3 on the GPU machine: simulated demonstrations rendered there, the diffusion policy trained on them.
+
+    python tools/device/policy_train_job.py [--kind toss] [--count 64] [--image-px 224] [--encoder resnet18]
+                                            [--minutes 5] [--render-workers 14] [--load-workers 12]
+
+= the CLI lines (the machine lacks typer, so their functions are called directly):
+    umi policy demos -o demos.zarr.zip --kind toss --count 64 --image-px 224 --workers 14
+    umi policy train demos.zarr.zip -o run --task toss --encoder resnet18 --device cuda:0 --minutes 5 --workers 12
+
+writes $OUT/policy_train.json (the demos' size and rendering time, the training result, the loss curve) and
+$OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB). Rendering needs EGL
+there: the job tries it first and says so if it does not work. Same wheels as tools/device/policy_job.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+EGL_PROBE = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\"1\"/></worldbody>"
+             "</mujoco>'); r = mujoco.Renderer(m, 32, 32); r.update_scene(mujoco.MjData(m)); r.render()")
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    p.add_argument("--kind", default="toss")
+    p.add_argument("--count", type=int, default=64)
+    p.add_argument("--image-px", type=int, default=224)
+    p.add_argument("--task", default="toss")
+    p.add_argument("--encoder", default="resnet18")
+    p.add_argument("--minutes", type=float, default=5.0)
+    p.add_argument("--steps", type=int, default=100000, help="the cosine schedule's length; --minutes stops first")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--render-workers", type=int, default=14)
+    p.add_argument("--load-workers", type=int, default=12)
+    args = p.parse_args()
+    out = Path(os.environ.get("OUT", "/tmp/out"))
+    work = Path("/tmp/policy_train_job")
+    out.mkdir(parents=True, exist_ok=True)
+    work.mkdir(parents=True, exist_ok=True)
+    result: dict = {"command": "python tools/device/policy_train_job.py " + " ".join(sys.argv[1:])}
+
+    def save() -> None:
+        (out / "policy_train.json").write_text(json.dumps(result, indent=1))
+
+    os.environ["MUJOCO_GL"] = "egl"  # tools/device/setup.sh says glfw for the training jobs, which render nothing
+    probe = subprocess.run([sys.executable, "-c", EGL_PROBE], capture_output=True, text=True, timeout=120)
+    if probe.returncode != 0:
+        result["error"] = f"MuJoCo cannot render with EGL on this machine: {probe.stderr.strip()[-800:]}"
+        save()
+        raise SystemExit(result["error"])
+
+    from umi_policy.sim_demos import generate_demos
+
+    demos = work / f"{args.kind}_{args.count}_{args.image_px}px.zarr.zip"
+    t = time.perf_counter()
+    if not demos.exists():
+        generate_demos(args.kind, args.count, demos, image_px=args.image_px, workers=args.render_workers)
+    result["demos"] = {"path": str(demos), "count": args.count, "image_px": args.image_px,
+                       "bytes": demos.stat().st_size, "render_wall_s": time.perf_counter() - t,
+                       "render_workers": args.render_workers}
+    print(json.dumps(result["demos"]), flush=True)
+    save()
+
+    import torch
+
+    from umi_policy.train import train
+
+    result["gpu"] = torch.cuda.get_device_name()
+    run = work / "run"
+    result["train"] = train(demos, run, task=args.task, cameras=("camera0_rgb",), steps=args.steps,
+                            batch_size=args.batch_size, device="cuda:0", max_wall_s=args.minutes * 60,
+                            model_overrides={"encoder": args.encoder}, num_workers=args.load_workers)
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    result["curve"] = {"first": rows[0], "last": rows[-1], "steps_per_s": rows[-1]["step"] / rows[-1]["wall_s"]}
+    (out / "metrics.jsonl").write_text((run / "metrics.jsonl").read_text())
+    save()
+    print(json.dumps({k: result[k] for k in ("train", "curve")}), flush=True)
