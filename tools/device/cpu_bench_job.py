@@ -16,20 +16,17 @@ import argparse
 import json
 import os
 import platform
-import subprocess
-import sys
 import traceback
 from dataclasses import asdict
 from pathlib import Path
 
+from egl import egl_renders  # tools/device/egl.py, beside this script
+
 
 def _can_render_egl() -> bool:
-    """The sim's wrist camera renders offscreen; that machine may or may not have a working EGL. If it does, the
-    stack runs as compose/sim.yaml says (MUJOCO_GL=egl for every child); if not, without the camera."""
-    probe = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\\'1\\'/>"
-             "</worldbody></mujoco>'); r = mujoco.Renderer(m, 64, 64); r.update_scene(mujoco.MjData(m)); r.render()")
-    env = {**os.environ, "MUJOCO_GL": "egl"}
-    ok = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, timeout=60).returncode == 0
+    """The sim's wrist camera renders offscreen. With EGL there, the stack runs as compose/sim.yaml says
+    (MUJOCO_GL=egl for every child); without, it runs without the camera."""
+    ok, _why = egl_renders()
     if ok:
         os.environ["MUJOCO_GL"] = "egl"
     print(f"EGL rendering: {'works' if ok else 'not available; the stack runs without the camera'}", flush=True)

@@ -17,13 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-EGL_PROBE = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\"1\"/></worldbody>"
-             "</mujoco>'); r = mujoco.Renderer(m, 32, 32); r.update_scene(mujoco.MjData(m)); r.render()")
+from egl import egl_renders  # tools/device/egl.py, beside this script
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
@@ -47,12 +45,12 @@ if __name__ == "__main__":
     def save() -> None:
         (out / "policy_train.json").write_text(json.dumps(result, indent=1))
 
-    os.environ["MUJOCO_GL"] = "egl"  # tools/device/setup.sh says glfw for the training jobs, which render nothing
-    probe = subprocess.run([sys.executable, "-c", EGL_PROBE], capture_output=True, text=True, timeout=120)
-    if probe.returncode != 0:
-        result["error"] = f"MuJoCo cannot render with EGL on this machine: {probe.stderr.strip()[-800:]}"
+    ok, why = egl_renders()
+    if not ok:
+        result["error"] = f"MuJoCo cannot render with EGL on this machine: {why}"
         save()
         raise SystemExit(result["error"])
+    os.environ["MUJOCO_GL"] = "egl"  # tools/device/setup.sh says glfw for the training jobs, which render nothing
 
     from umi_policy.sim_demos import generate_demos
 
