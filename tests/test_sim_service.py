@@ -59,9 +59,12 @@ def test_lockstep_publishes_on_simulated_time_and_is_deterministic(tmp_path, loc
 
     # Same perturbation at the same step in a second simulator: the same state, bit for bit.
     # (Steps so far: 1 in wait_ready, 1 + 200 here.)
+    # sim/truth, too, drops under congestion: the burst's last message may be the one lost, so the two runs are
+    # compared at the latest simulated time that both delivered after the push.
+    pushed_s = clock.sim_time_s
     sim.perturb(_push(0.5))
     end = sim.step(100)
-    wait_for(lambda: truths and truths[-1].sim_time_s == pytest.approx(end.sim_time_s), 5.0)
+    wait_for(lambda: truths and truths[-1].sim_time_s > end.sim_time_s - 0.1, 10.0, what="the run's last truths")
     other = Sim(tmp_path, "{backend: mujoco, lockstep: true, camera_rate_hz: 0}", robot="lock2")
     try:
         other.wait_ready()  # 1 step
@@ -71,8 +74,13 @@ def test_lockstep_publishes_on_simulated_time_and_is_deterministic(tmp_path, loc
         other.step(201)
         other.perturb(_push(0.5))
         other.step(100)
-        wait_for(lambda: other_truths and other_truths[-1].sim_time_s == pytest.approx(truths[-1].sim_time_s), 5.0)
-        assert other_truths[-1].base_in_world == truths[-1].base_in_world
+        wait_for(lambda: other_truths and other_truths[-1].sim_time_s > end.sim_time_s - 0.1, 10.0,
+                 what="the second run's last truths")
+        first = {round(t.sim_time_s, 6): t.base_in_world for t in truths if t.sim_time_s > pushed_s}
+        second = {round(t.sim_time_s, 6): t.base_in_world for t in other_truths if t.sim_time_s > pushed_s}
+        both = sorted(set(first) & set(second))
+        assert both and both[-1] > end.sim_time_s - 0.1
+        assert second[both[-1]] == first[both[-1]]
     finally:
         other.close()
 
