@@ -7,8 +7,9 @@ writes $OUT/policy_profile.json:
   tells whether the graphed loop is bound by kernel time (a faster kernel helps) or by the gaps between small
   kernels (fewer kernels, i.e. fusion, helps); the top kernels by time.
 - ``variants``: p50/p99 of the CUDA-graphed sampler as it is (``base``), with cuDNN's autotuner on
-  (``cudnn_benchmark``), with the U-Net's convolutions as matrix products (``matmul_conv``), with the U-Net and
-  encoder compiled by TorchInductor under the graph (``compile``, ``compile_bf16``, ``matmul_conv_compile``),
+  (``cudnn_benchmark``), with the U-Net's convolutions as matrix products (``matmul_conv``), with bf16 weights
+  (``bf16_weights``), with the U-Net and encoder compiled by TorchInductor under the graph (``compile``,
+  ``compile_bf16``, ``matmul_conv_compile``; ``compile_max_autotune[_bf16]`` on request: minutes to build),
   measured in alternating rounds in this one process; each variant's largest deviation from
   ``base``'s actions for the same noise.
 Same machine requirements as tools/device/policy_job.py (the .whl/ wheels for diffusers).
@@ -98,6 +99,19 @@ def build(name: str, policy, obs):
         s = Sampler(p, obs, graph=True, bf16=name == "compile_bf16")
         print(f"{name}: built in {time.perf_counter() - t:.1f} s", flush=True)
         return s
+    if name == "bf16_weights":  # weights stored in bf16: autocast casts no weight per call (activations only)
+        p = copy.deepcopy(policy)
+        p.model.to(torch.bfloat16)
+        p.obs_encoder.to(torch.bfloat16)
+        return Sampler(p, obs, graph=True, bf16=True)
+    if name in ("compile_max_autotune", "compile_max_autotune_bf16"):
+        p = copy.deepcopy(policy)
+        p.model = torch.compile(p.model, dynamic=False, mode="max-autotune-no-cudagraphs")
+        p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False, mode="max-autotune-no-cudagraphs")
+        t = time.perf_counter()
+        s = Sampler(p, obs, graph=True, bf16=name.endswith("bf16"))
+        print(f"{name}: built in {time.perf_counter() - t:.1f} s", flush=True)
+        return s
     if name in ("matmul_conv", "matmul_conv_compile"):
         p = copy.deepcopy(policy)
         matmul_convs(p.model)
@@ -111,7 +125,8 @@ def build(name: str, policy, obs):
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=30)
-    ap.add_argument("--variants", default="base,cudnn_benchmark,matmul_conv,compile,compile_bf16,matmul_conv_compile")
+    ap.add_argument("--variants", default="base,cudnn_benchmark,matmul_conv,bf16_weights,compile,compile_bf16,"
+                                          "matmul_conv_compile")
     ap.add_argument("--encoder", default="vit_base_patch16_clip_224.openai")
     args = ap.parse_args()
     from umi_policy.bench import _pct, bench_policy, example_obs
