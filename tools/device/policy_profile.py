@@ -10,8 +10,8 @@ writes $OUT/policy_profile.json:
   (``cudnn_benchmark``), with the U-Net's convolutions as matrix products (``matmul_conv``), with bf16 weights
   (``bf16_weights``), with the U-Net and encoder compiled by TorchInductor under the graph (``compile``,
   ``compile_bf16``, ``matmul_conv_compile``; ``compile_max_autotune[_bf16]`` on request: minutes to build),
-  measured in alternating rounds in this one process; each variant's largest deviation from
-  ``base``'s actions for the same noise.
+  each timed in alternating rounds against ``base`` in this one process; each variant's largest deviation from
+  ``base``'s actions for the same noise, and its build time.
 Same machine requirements as tools/device/policy_job.py (the .whl/ wheels for diffusers).
 """
 
@@ -139,28 +139,40 @@ if __name__ == "__main__":
                     "command": f"python tools/device/policy_profile.py --runs {args.runs} --variants {args.variants}"}
     result["profile"] = kernel_profile(policy, obs)
     print(json.dumps(result["profile"])[:3000], flush=True)
-    samplers, errors = {}, {}
+    # Each variant is built, then timed in alternating rounds against base, and the file is rewritten: a variant
+    # that takes the call's time limit to build leaves the earlier ones' numbers.
+    base = build("base", policy, obs)
+    ref = base(obs, torch.Generator(device="cuda").manual_seed(3))
+    result["variants"], result["errors"] = {}, {}
+
+    def timed(s) -> float:
+        torch.cuda.synchronize()
+        t = time.perf_counter()
+        s(obs)
+        torch.cuda.synchronize()
+        return (time.perf_counter() - t) * 1e3
+
     for name in args.variants.split(","):
+        if name == "base":
+            continue
+        t_build = time.perf_counter()
         try:
-            samplers[name] = build(name, policy, obs)
+            sampler = build(name, policy, obs)
         except Exception as e:  # one failing variant must not cost the others
-            errors[name] = f"{type(e).__name__}: {str(e)[:400]}"
-            print(f"{name} failed: {errors[name]}", flush=True)
-    times = {k: [] for k in samplers}
-    for _ in range(args.runs):
-        for name, s in samplers.items():
-            torch.cuda.synchronize()
-            t = time.perf_counter()
-            s(obs)
-            torch.cuda.synchronize()
-            times[name].append((time.perf_counter() - t) * 1e3)
-    ref = samplers["base"](obs, torch.Generator(device="cuda").manual_seed(3)) if "base" in samplers else None
-    result["variants"] = {}
-    for name, s in samplers.items():
-        row = _pct(times[name])
-        if ref is not None:
-            row["max_abs_vs_base"] = float((s(obs, torch.Generator(device="cuda").manual_seed(3)) - ref).abs().max())
+            result["errors"][name] = f"{type(e).__name__}: {str(e)[:400]}"
+            print(f"{name} failed: {result['errors'][name]}", flush=True)
+            continue
+        build_s = time.perf_counter() - t_build
+        ours, theirs = [], []
+        for _ in range(args.runs):
+            theirs.append(timed(base))
+            ours.append(timed(sampler))
+        row = {**_pct(ours), "base": _pct(theirs), "build_s": build_s,
+               "max_abs_vs_base": float((sampler(obs, torch.Generator(device="cuda").manual_seed(3)) - ref)
+                                        .abs().max())}
+        row["speedup_p50_vs_base"] = row["base"]["p50_ms"] / row["p50_ms"]
         result["variants"][name] = row
-    result["errors"] = errors
+        (out / "policy_profile.json").write_text(json.dumps(result, indent=1))
+        print(name, json.dumps(row), flush=True)
+        del sampler
     (out / "policy_profile.json").write_text(json.dumps(result, indent=1))
-    print(json.dumps(result["variants"]), flush=True)
