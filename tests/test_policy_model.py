@@ -144,3 +144,25 @@ def test_configuration_errors_name_the_setting():
         DiffusionPolicy(PolicyConfig(rgb_keys=(), horizon=10))
     with pytest.raises(PolicyConfigError, match="not on disk.*nothing is downloaded"):
         DiffusionPolicy(PolicyConfig(encoder_weights="/nonexistent/open_clip_pytorch_model.bin"))
+
+
+def test_gemm_convolutions_compute_what_the_unets_convolutions_do():
+    """umi_policy.fast's inference form of the U-Net (compiled on a GPU): every Conv1d as one GEMM over unfolded
+    windows, the same weights; the U-Net's output unchanged to float rounding (kernel 5, stride 2, 1x1 convs)."""
+    import copy
+
+    from umi_policy.fast import MatmulConv1d, Sampler, matmul_convs
+
+    torch.manual_seed(0)
+    unet = ConditionalUnet1D(10, 32, down_dims=(32, 64, 128)).eval()
+    gemm = matmul_convs(copy.deepcopy(unet))
+    swapped = [m for m in gemm.modules() if isinstance(m, MatmulConv1d)]
+    assert len(swapped) == sum(type(m) is torch.nn.Conv1d for m in unet.modules()) > 20
+    assert {m.stride for m in swapped} == {1, 2} and {m.k for m in swapped} == {1, 3, 5}
+    x, c = torch.randn(2, 16, 10), torch.randn(2, 32)
+    with torch.no_grad():
+        a, b = unet(x, torch.tensor([3, 70]), c), gemm(x, torch.tensor([3, 70]), c)
+    assert torch.allclose(a, b, atol=1e-5, rtol=1e-5), float((a - b).abs().max())
+    policy = DiffusionPolicy(PolicyConfig(rgb_keys=(), horizon=16, down_dims=(32, 64)))
+    with pytest.raises(ValueError, match="compiled=True goes with graph=True"):
+        Sampler(policy, {}, compiled=True)

@@ -80,6 +80,7 @@ def inference_bench(policy: DiffusionPolicy, runs: int = 50, warmup: int = 3) ->
         variants["eager_bf16"] = Sampler(policy, obs, bf16=True)
         variants["graph_fp32"] = Sampler(policy, obs, graph=True)
         variants["graph_bf16"] = Sampler(policy, obs, graph=True, bf16=True)
+        variants["graph_compiled_fp32"] = Sampler(policy, obs, graph=True, compiled=True)
     times: dict[str, list[float]] = {k: [] for k in variants}
     gen = torch.Generator(device=device).manual_seed(0)
 
@@ -116,6 +117,8 @@ def inference_bench(policy: DiffusionPolicy, runs: int = 50, warmup: int = 3) ->
         a = variants["eager_fp32"](obs, torch.Generator(device=device).manual_seed(7))
         b = variants["graph_fp32"](obs, torch.Generator(device=device).manual_seed(7))
         out["graph_vs_eager_max_abs"] = float((a - b).abs().max())
+        c = variants["graph_compiled_fp32"](obs, torch.Generator(device=device).manual_seed(7))
+        out["compiled_vs_eager_max_abs"] = float((a - c).abs().max())  # GEMM vs cuDNN (TF32) rounding
     return out
 
 

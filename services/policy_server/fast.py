@@ -1,7 +1,9 @@
 """Faster sampling on a GPU: the whole DDIM loop (encoder, every U-Net call, every scheduler step, the
 unnormalisation) captured once into a CUDA graph, optionally under bf16 autocast.
 
-Eagerly the loop is launch-bound (facts: 87 ms eager vs 27 ms graphed, fp32, H100, UMI's size). A graph
+Eagerly the loop is launch-bound (facts: 87 ms eager vs 27 ms graphed, fp32, H100, UMI's size). Under the
+graph what is left is kernel time: cuDNN's layout transposes around each small convolution and many small
+normalisation and activation kernels; ``compiled=True`` removes most of both (MatmulConv1d, TorchInductor). A graph
 replays the recorded kernels with no Python in between. It needs fixed shapes and fixed timesteps: the batch,
 the observation shapes and the number of DDIM steps are those of the example it was built with. The inputs
 (observations, the initial noise) are copied into static buffers before each replay; the output is copied
@@ -12,18 +14,69 @@ happen during a capture).
 
 from __future__ import annotations
 
+import copy
+
 import torch
+from torch import nn
 
 from umi_policy.diffusion import DiffusionPolicy
 
 
+class MatmulConv1d(nn.Module):
+    """A Conv1d as one matrix product over unfolded windows: the same weights and result (to float rounding).
+    At batch one and 16-64 steps a U-Net convolution is a skinny GEMM; cuDNN runs it with NCHW <-> NHWC
+    transposes around every call (on an H200: 832 transpose kernels in one UMI-size sampling, 9 ms of kernel
+    time), which the GEMM does not need."""
+
+    def __init__(self, conv: nn.Conv1d):
+        super().__init__()
+        o, i, k = conv.weight.shape
+        self.k, self.stride, self.pad = k, conv.stride[0], conv.padding[0]
+        # (I*K, O): the unfolded window (channel-major, then tap) times this gives the output channels.
+        self.weight = nn.Parameter(conv.weight.detach().reshape(o, i * k).t().contiguous(), requires_grad=False)
+        self.bias = conv.bias
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.pad:
+            x = nn.functional.pad(x, (self.pad, self.pad))
+        cols = x.unfold(2, self.k, self.stride)  # (B, I, T, K)
+        b, i, t, k = cols.shape
+        y = cols.permute(0, 2, 1, 3).reshape(b, t, i * k) @ self.weight  # (B, T, O)
+        if self.bias is not None:
+            y = y + self.bias
+        return y.transpose(1, 2)
+
+
+def matmul_convs(module: nn.Module) -> nn.Module:
+    """Every plain Conv1d in ``module`` (in place) as a MatmulConv1d, for inference."""
+    for name, child in module.named_children():
+        if type(child) is nn.Conv1d and child.groups == 1 and child.dilation[0] == 1 and child.padding_mode == "zeros":
+            setattr(module, name, MatmulConv1d(child))
+        else:
+            matmul_convs(child)
+    return module
+
+
+def compiled_copy(policy: DiffusionPolicy) -> DiffusionPolicy:
+    """An inference copy of the policy: the U-Net's convolutions as GEMMs and the U-Net and the encoder compiled
+    by TorchInductor (fused GroupNorm / Mish / FiLM). Build it before a CUDA graph is captured over it."""
+    p = copy.deepcopy(policy).eval()
+    matmul_convs(p.model)
+    p.model = torch.compile(p.model, dynamic=False)
+    p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False)
+    return p
+
+
 class Sampler:
     """``sampler(obs, generator) -> actions`` as DiffusionPolicy.predict_action, eager (any device) or as a
-    CUDA graph (``graph=True``, CUDA only). ``bf16``: the encoder and U-Net under bf16 autocast."""
+    CUDA graph (``graph=True``, CUDA only). ``bf16``: the encoder and U-Net under bf16 autocast. ``compiled``:
+    the graph over compiled_copy(policy) (CUDA only; the copy takes about 30 s to compile on first use)."""
 
     def __init__(self, policy: DiffusionPolicy, example_obs: dict[str, torch.Tensor], *, graph: bool = False,
-                 bf16: bool = False):
-        self.policy = policy.eval()
+                 bf16: bool = False, compiled: bool = False):
+        if compiled and not graph:
+            raise ValueError("compiled=True goes with graph=True (the compiled copy is replayed as a CUDA graph)")
+        self.policy = compiled_copy(policy) if compiled else policy.eval()
         self.device = next(policy.parameters()).device
         if graph and self.device.type != "cuda":
             raise ValueError("a CUDA graph needs the policy on a CUDA device")

@@ -74,8 +74,10 @@ class PolicyServer(Service):
         input_timeout_s: float = Field(0.3, gt=0.0, le=5.0,
                                        description="no inference on an observation older than this")
         ema: bool = Field(True, description="the EMA weights (UMI deploys these)")
-        optimize: Literal["none", "cuda_graph"] = Field(
-            "cuda_graph", description="on a GPU, the sampling loop as one CUDA graph (umi_policy.fast)")
+        optimize: Literal["none", "cuda_graph", "cuda_graph_compiled"] = Field(
+            "cuda_graph", description="on a GPU, the sampling loop as one CUDA graph (umi_policy.fast); "
+                                      "_compiled: over a TorchInductor-compiled copy with GEMM convolutions "
+                                      "(1.6x faster at UMI's size on an H200; ~30 s more warm-up)")
         bf16: bool = Field(False, description="encoder and U-Net under bf16 autocast")
         seed: int = 0
 
@@ -246,9 +248,10 @@ class PolicyServer(Service):
         obs = {k: np.zeros((1, h, d), np.float32) for k, (d, h) in pc.low_dim_obs.items()}
         for key in self.rgb_keys:
             obs[key] = np.zeros((1, pc.n_obs_steps, 3, pc.image_size_px, pc.image_size_px), np.float32)
-        graph = self.cfg.optimize == "cuda_graph" and self.device.type == "cuda"
+        graph = self.cfg.optimize != "none" and self.device.type == "cuda"
         example = {k: torch.from_numpy(v).to(self.device) for k, v in obs.items()}
-        self.sampler = Sampler(self.policy, example, graph=graph, bf16=self.cfg.bf16)
+        self.sampler = Sampler(self.policy, example, graph=graph, bf16=self.cfg.bf16,
+                               compiled=graph and self.cfg.optimize == "cuda_graph_compiled")
         for _ in range(2):
             self._infer(obs)
         self.infer_ms.clear()

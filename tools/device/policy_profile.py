@@ -40,7 +40,8 @@ def kernel_profile(policy, obs) -> dict:
         sampler(obs)
         torch.cuda.synchronize()
         wall_ms = (time.perf_counter() - t) * 1e3
-    kernels = [e for e in prof.key_averages() if e.device_type.name == "CUDA" or e.self_device_time_total > 0]
+    # Kernel rows only (device_type CUDA): an aten op's row also carries its kernels' time, which would count twice.
+    kernels = [e for e in prof.key_averages() if e.device_type.name == "CUDA"]
     kernels.sort(key=lambda e: e.self_device_time_total, reverse=True)
     total_us = sum(e.self_device_time_total for e in kernels)
     return {"eager_wall_ms": wall_ms, "kernel_time_ms": total_us / 1e3,
@@ -49,39 +50,8 @@ def kernel_profile(policy, obs) -> dict:
                     for e in kernels[:20]]}
 
 
-class MatmulConv1d(torch.nn.Module):
-    """A Conv1d as one matrix product over unfolded windows (same weights, same result): at batch 1 and 16-64
-    steps a U-Net conv is a skinny GEMM that cuBLAS may run faster than cuDNN's convolution."""
-
-    def __init__(self, conv: torch.nn.Conv1d):
-        super().__init__()
-        o, i, k = conv.weight.shape
-        self.k, self.stride, self.pad = k, conv.stride[0], conv.padding[0]
-        self.weight = torch.nn.Parameter(conv.weight.detach().reshape(o, i * k).t().contiguous(), requires_grad=False)
-        self.bias = conv.bias
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.pad:
-            x = torch.nn.functional.pad(x, (self.pad, self.pad))
-        cols = x.unfold(2, self.k, self.stride)  # (B, I, T, K)
-        b, i, t, k = cols.shape
-        y = cols.permute(0, 2, 1, 3).reshape(b, t, i * k) @ self.weight  # (B, T, O)
-        if self.bias is not None:
-            y = y + self.bias
-        return y.transpose(1, 2)
-
-
-def matmul_convs(module: torch.nn.Module) -> torch.nn.Module:
-    for name, child in module.named_children():
-        if type(child) is torch.nn.Conv1d and child.groups == 1 and child.dilation[0] == 1:
-            setattr(module, name, MatmulConv1d(child))
-        else:
-            matmul_convs(child)
-    return module
-
-
 def build(name: str, policy, obs):
-    from umi_policy.fast import Sampler
+    from umi_policy.fast import Sampler, matmul_convs
 
     if name == "base":
         return Sampler(policy, obs, graph=True)
@@ -112,13 +82,18 @@ def build(name: str, policy, obs):
         s = Sampler(p, obs, graph=True, bf16=name.endswith("bf16"))
         print(f"{name}: built in {time.perf_counter() - t:.1f} s", flush=True)
         return s
-    if name in ("matmul_conv", "matmul_conv_compile"):
+    if name in ("matmul_conv", "matmul_conv_compile", "matmul_conv_compile_bf16", "matmul_conv_compile_tf32"):
         p = copy.deepcopy(policy)
         matmul_convs(p.model)
-        if name.endswith("compile"):
+        if "compile" in name:
             p.model = torch.compile(p.model, dynamic=False)
             p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False)
-        return Sampler(p, obs, graph=True)
+        # TF32: the kernels chosen while compiling and capturing stay in this graph; base keeps fp32.
+        torch.set_float32_matmul_precision("high" if name.endswith("tf32") else "highest")
+        try:
+            return Sampler(p, obs, graph=True, bf16=name.endswith("bf16"))
+        finally:
+            torch.set_float32_matmul_precision("highest")
     raise SystemExit(f"unknown variant {name!r}")
 
 
