@@ -23,10 +23,11 @@ from pathlib import Path
 from egl import egl_renders  # tools/device/egl.py, beside this script
 
 
-def _can_render_egl() -> bool:
+def _can_render_egl(result: dict) -> bool:
     """The sim's wrist camera renders offscreen. With EGL there, the stack runs as compose/sim.yaml says
-    (MUJOCO_GL=egl for every child); without, it runs without the camera."""
-    ok, _why = egl_renders()
+    (MUJOCO_GL=egl for every child); without, it runs without the camera (and the probe's error is kept)."""
+    ok, why = egl_renders()
+    result["egl_probe"] = "works" if ok else why
     if ok:
         os.environ["MUJOCO_GL"] = "egl"
     print(f"EGL rendering: {'works' if ok else 'not available; the stack runs without the camera'}", flush=True)
@@ -65,7 +66,7 @@ def main() -> None:
     if "stack" in parts:
         from umi_wbc.bench import run_wbc_stack_bench
 
-        overrides = [] if _can_render_egl() else ["sim.camera_rate_hz=0"]
+        overrides = [] if _can_render_egl(result) else ["sim.camera_rate_hz=0"]
         result["stack_overrides"] = overrides  # said beside the numbers: without a camera, one load fewer
         run("wbc_stack", lambda: run_wbc_stack_bench(args.stack_s, "compose/sim.yaml", overrides))
         if "error" in result["wbc_stack"]:  # the services' own words on why, since the machine is gone after
