@@ -9,7 +9,8 @@
 
 writes $OUT/policy_train.json (the demos' size and rendering time, the training result, the loss curve) and
 $OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB). Rendering needs EGL
-there: the job tries it first and says so if it does not work. Same wheels as tools/device/policy_job.py.
+there: the job tries it first and says so if it does not work (it did not on 2026-12-13); `--demos PATH` trains
+on a dataset carried there instead. Same wheels as tools/device/policy_job.py.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ if __name__ == "__main__":
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--render-workers", type=int, default=14)
     p.add_argument("--load-workers", type=int, default=12)
+    p.add_argument("--demos", type=Path, help="a dataset.zarr.zip carried there (e.g. rendered on the CPU VM "
+                                               "with umi policy demos): no rendering on that machine")
     args = p.parse_args()
     out = Path(os.environ.get("OUT", "/tmp/out"))
     work = Path("/tmp/policy_train_job")
@@ -45,7 +48,7 @@ if __name__ == "__main__":
     def save() -> None:
         (out / "policy_train.json").write_text(json.dumps(result, indent=1))
 
-    ok, why = egl_renders()
+    ok, why = (True, "") if args.demos else egl_renders()
     if not ok:
         result["error"] = f"MuJoCo cannot render with EGL on this machine: {why}"
         save()
@@ -54,7 +57,7 @@ if __name__ == "__main__":
 
     from umi_policy.sim_demos import generate_demos
 
-    demos = work / f"{args.kind}_{args.count}_{args.image_px}px.zarr.zip"
+    demos = args.demos or work / f"{args.kind}_{args.count}_{args.image_px}px.zarr.zip"
     t = time.perf_counter()
     if not demos.exists():
         generate_demos(args.kind, args.count, demos, image_px=args.image_px, workers=args.render_workers)
