@@ -61,9 +61,10 @@ if __name__ == "__main__":
     t = time.perf_counter()
     if not demos.exists():
         generate_demos(args.kind, args.count, demos, image_px=args.image_px, workers=args.render_workers)
-    result["demos"] = {"path": str(demos), "count": args.count, "image_px": args.image_px,
-                       "bytes": demos.stat().st_size, "render_wall_s": time.perf_counter() - t,
-                       "render_workers": args.render_workers}
+    result["demos"] = {"path": str(demos), "bytes": demos.stat().st_size, "carried": args.demos is not None}
+    if args.demos is None:
+        result["demos"].update(count=args.count, image_px=args.image_px, render_wall_s=time.perf_counter() - t,
+                               render_workers=args.render_workers)
     print(json.dumps(result["demos"]), flush=True)
     save()
 
