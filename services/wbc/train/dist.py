@@ -127,7 +127,7 @@ def launch(gpus: int, device: str, rank_argv: list[str]) -> int:
         if have < gpus:
             raise ValueError(f"--gpus {gpus} asks for more GPUs than this host has ({have}): give at most {have}")
     env = {**os.environ, "NCCL_NVLS_ENABLE": os.environ.get("NCCL_NVLS_ENABLE", "0")}
-    env.setdefault("OMP_NUM_THREADS", "1" if device == "cpu" else env.get("OMP_NUM_THREADS", "1"))
+    env.setdefault("OMP_NUM_THREADS", "1")  # torchrun's own default for its ranks, without its warning
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={gpus}",
            "-m", "umi_core.cli", *rank_argv]
     return subprocess.run(cmd, env=env).returncode
