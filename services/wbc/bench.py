@@ -147,6 +147,11 @@ def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = COMPOSE_SIM
                 # The WBC's own step time while it ran in the stack (its status): paced at 50 Hz, caches cold.
                 out[name]["in_stack_step_p50_us"] = ep["wbc"].get("step_p50_us", float("nan"))
                 out[name]["in_stack_step_p99_us"] = ep["wbc"].get("step_p99_us", float("nan"))
+                # The WBC side's parts (its status): the state's delivery, the trigger's wake-up, the step's
+                # work until the command is sent (the controller's compute is part of it).
+                for part in ("state_delivery", "wake", "to_send"):
+                    for q in ("p50", "p99"):
+                        out[name][f"{part}_{q}_us"] = ep["wbc"].get(f"{part}_{q}_us", float("nan"))
                 out[name]["sched_problems"] = [e for e in ep["events"] if "not applied" in e]
         finally:
             if saved is None:

@@ -114,8 +114,12 @@ class WbcService(Service):
         self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
                        "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0}
         self.last_pos_err_m = float("nan")
-        self._step_us = np.zeros(500)  # the controller step's compute time, the last 500 steps (10 s)
+        # The WBC's part of the control path, per tracking step, the last 500 (10 s): the trigger's wake-up
+        # (joint state handed over by Zenoh's thread -> this step begins), this step's work until the command
+        # is sent, and the controller's compute (observation + network) within it.
+        self._wake_us, self._to_send_us, self._step_us = np.zeros(500), np.zeros(500), np.zeros(500)
         self._n_steps = 0
+        self._trigger_ns = self._step_start_ns = self._sent_ns = 0
         self.cmd_pub = self.bus.publisher("joints/command")
         self.ee_pub = self.bus.publisher("ee/state")
         n = self.spec.n_joints
@@ -137,6 +141,7 @@ class WbcService(Service):
     def _on_state(self, msg: msgs.JointState) -> None:
         self._states_seen += 1
         if self._states_seen % self.cfg.state_decimation == 0:
+            self._trigger_ns = time.perf_counter_ns()
             self.trigger.set()
 
     def _on_trajectory(self, msg: msgs.EETrajectory) -> None:
@@ -162,6 +167,7 @@ class WbcService(Service):
 
     # --- the loop --------------------------------------------------------------------------------------------
     def step(self, tick: Tick) -> None:
+        self._step_start_ns = time.perf_counter_ns()
         cfg = self.cfg
         now = now_ns()
         now_s = now * 1e-9
@@ -274,14 +280,20 @@ class WbcService(Service):
         try:
             t0 = time.perf_counter_ns()
             q_target = self.rt.step(x)
-            self._step_us[self._n_steps % len(self._step_us)] = (time.perf_counter_ns() - t0) / 1e3
-            self._n_steps += 1
+            compute_ns = time.perf_counter_ns() - t0
         except NonFiniteAction as exc:
             self.counts["non_finite_actions"] += 1
             self._set_mode("STAND", now_s, str(exc))
             return
         self._hold_q = q_target
         self._send(Mode.MODE_POSITION, q_target, self.kp, self.kd, float(width[now_i]))
+        k = self._n_steps % len(self._step_us)
+        self._step_us[k] = compute_ns / 1e3
+        self._to_send_us[k] = (self._sent_ns - self._step_start_ns) / 1e3
+        # A step the trigger did not start (an overrun of the expected rate) has no wake-up to time.
+        self._wake_us[k] = ((self._step_start_ns - self._trigger_ns) / 1e3
+                            if 0 < self._step_start_ns - self._trigger_ns < 20_000_000 else np.nan)
+        self._n_steps += 1
 
     def _stand(self, now_s: float) -> None:
         """PD towards the default pose (STAND_UP interpolates from where the joints were), or, after tracking,
@@ -311,6 +323,7 @@ class WbcService(Service):
             c.kp[:], c.kd[:] = kp.tolist(), kd.tolist()
             self._sent_kp, self._sent_kd = kp, kd
         c.gripper_width_m = float(np.clip(width, *self.spec.gripper_width_range_m))
+        self._sent_ns = time.perf_counter_ns()  # the command is complete: what follows is the send itself
         self.cmd_pub.publish(c, stamp_ns=self._state_stamp_ns or now_ns())
         self.counts["commands"] += 1
 
@@ -327,9 +340,16 @@ class WbcService(Service):
         out = {"mode": float(MODES.index(self.mode)), **{k: float(v) for k, v in self.counts.items()}}
         if np.isfinite(self.last_pos_err_m):  # only once tracking has run (a status carries no NaN)
             out["pos_err_m"] = self.last_pos_err_m
-        if self._n_steps:  # in the running service: forward kinematics + builder + network + clipping
-            recent = self._step_us[:min(self._n_steps, len(self._step_us))]
-            out["step_p50_us"], out["step_p99_us"] = (float(v) for v in np.percentile(recent, [50, 99]))
+        if self._n_steps:  # in the running service, while tracking
+            n = min(self._n_steps, len(self._step_us))
+            for name, a in (("step", self._step_us[:n]), ("to_send", self._to_send_us[:n]),
+                            ("wake", self._wake_us[:n][np.isfinite(self._wake_us[:n])])):
+                if len(a):
+                    out[f"{name}_p50_us"], out[f"{name}_p99_us"] = (float(v) for v in np.percentile(a, [50, 99]))
+            lat = self.state_sub.stats.snapshot()  # the joint state's delivery: its send -> our callback
+            if lat.received and np.isfinite(lat.latency_p50_ms):
+                out["state_delivery_p50_us"] = lat.latency_p50_ms * 1e3
+                out["state_delivery_p99_us"] = lat.latency_p99_ms * 1e3
         sel = self.selector
         out.update(policy_losses=float(sel.losses), policy_failovers=float(sel.failovers),
                    policy_swaps=float(sel.swaps), live_policies=float(len(sel.live)))
