@@ -57,13 +57,15 @@ def matmul_convs(module: nn.Module) -> nn.Module:
     return module
 
 
-def compiled_copy(policy: DiffusionPolicy) -> DiffusionPolicy:
-    """An inference copy of the policy: the U-Net's convolutions as GEMMs and the U-Net and the encoder compiled
-    by TorchInductor (fused GroupNorm / Mish / FiLM). Build it before a CUDA graph is captured over it."""
+def compiled_copy(policy: DiffusionPolicy, *, gemm_convs: bool = True, mode: str | None = None) -> DiffusionPolicy:
+    """An inference copy of the policy: the U-Net's convolutions as GEMMs (``gemm_convs``) and the U-Net and the
+    encoder compiled by TorchInductor (fused GroupNorm / Mish / FiLM; ``mode``: torch.compile's). Build it
+    before a CUDA graph is captured over it."""
     p = copy.deepcopy(policy).eval()
-    matmul_convs(p.model)
-    p.model = torch.compile(p.model, dynamic=False)
-    p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False)
+    if gemm_convs:
+        matmul_convs(p.model)
+    p.model = torch.compile(p.model, dynamic=False, mode=mode)
+    p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False, mode=mode)
     return p
 
 

@@ -205,11 +205,7 @@ class ReplayBufferWriter:
 def write_replay_buffer(path: str | Path, episodes: Iterable[dict[str, np.ndarray | EncodedFrames]]) -> Path:
     """Episodes (each a dict of time-major arrays with the same keys) into a dataset.zarr.zip as UMI writes one
     (ReplayBufferWriter; an iterable is consumed one episode at a time)."""
-    writer = ReplayBufferWriter(path)
-    try:
+    with ReplayBufferWriter(path) as writer:
         for ep in episodes:
             writer.append(ep)
-    except BaseException:
-        writer.abort()
-        raise
-    return writer.close()
+    return writer.path

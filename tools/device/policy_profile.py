@@ -51,8 +51,9 @@ def kernel_profile(policy, obs) -> dict:
 
 
 def build(name: str, policy, obs):
-    from umi_policy.fast import Sampler, matmul_convs
+    from umi_policy.fast import Sampler, compiled_copy, matmul_convs
 
+    bf16 = name.endswith("bf16")
     if name == "base":
         return Sampler(policy, obs, graph=True)
     if name == "cudnn_benchmark":
@@ -61,37 +62,25 @@ def build(name: str, policy, obs):
             return Sampler(policy, obs, graph=True)
         finally:
             torch.backends.cudnn.benchmark = False
-    if name in ("compile", "compile_bf16"):
-        p = copy.deepcopy(policy)
-        p.model = torch.compile(p.model, dynamic=False)
-        p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False)
-        t = time.perf_counter()
-        s = Sampler(p, obs, graph=True, bf16=name == "compile_bf16")
-        print(f"{name}: built in {time.perf_counter() - t:.1f} s", flush=True)
-        return s
     if name == "bf16_weights":  # weights stored in bf16: autocast casts no weight per call (activations only)
         p = copy.deepcopy(policy)
         p.model.to(torch.bfloat16)
         p.obs_encoder.to(torch.bfloat16)
         return Sampler(p, obs, graph=True, bf16=True)
-    if name in ("compile_max_autotune", "compile_max_autotune_bf16"):
-        p = copy.deepcopy(policy)
-        p.model = torch.compile(p.model, dynamic=False, mode="max-autotune-no-cudagraphs")
-        p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False, mode="max-autotune-no-cudagraphs")
-        t = time.perf_counter()
-        s = Sampler(p, obs, graph=True, bf16=name.endswith("bf16"))
-        print(f"{name}: built in {time.perf_counter() - t:.1f} s", flush=True)
-        return s
-    if name in ("matmul_conv", "matmul_conv_compile", "matmul_conv_compile_bf16", "matmul_conv_compile_tf32"):
+    if name == "matmul_conv":
         p = copy.deepcopy(policy)
         matmul_convs(p.model)
-        if "compile" in name:
-            p.model = torch.compile(p.model, dynamic=False)
-            p.obs_encoder = torch.compile(p.obs_encoder, dynamic=False)
+        return Sampler(p, obs, graph=True)
+    if name in ("compile", "compile_bf16"):
+        return Sampler(compiled_copy(policy, gemm_convs=False), obs, graph=True, bf16=bf16)
+    if name in ("compile_max_autotune", "compile_max_autotune_bf16"):
+        return Sampler(compiled_copy(policy, gemm_convs=False, mode="max-autotune-no-cudagraphs"), obs, graph=True,
+                       bf16=bf16)
+    if name in ("matmul_conv_compile", "matmul_conv_compile_bf16", "matmul_conv_compile_tf32"):
         # TF32: the kernels chosen while compiling and capturing stay in this graph; base keeps fp32.
         torch.set_float32_matmul_precision("high" if name.endswith("tf32") else "highest")
         try:
-            return Sampler(p, obs, graph=True, bf16=name.endswith("bf16"))
+            return Sampler(policy, obs, graph=True, bf16=bf16, compiled=True)
         finally:
             torch.set_float32_matmul_precision("highest")
     raise SystemExit(f"unknown variant {name!r}")

@@ -22,8 +22,9 @@ from umi_wbc.train.env import WbcEnv
 
 
 def _runner_class():
-    """rsl-rl's OnPolicyRunner, its process group made by umi_wbc.train.dist: rsl-rl's own set-up insists on
-    NCCL and a CUDA device, and the CPU (gloo) path is the one CI can run. One process alone: as rsl-rl's."""
+    """rsl-rl's OnPolicyRunner, with the process group that train() made (umi_wbc.train.dist.init): rsl-rl's
+    own set-up insists on NCCL and a CUDA device, and the CPU (gloo) path is the one CI can run. One process
+    alone: as rsl-rl's."""
     from rsl_rl.runners import OnPolicyRunner
 
     class Runner(OnPolicyRunner):
@@ -33,7 +34,6 @@ def _runner_class():
             self.gpu_local_rank, self.gpu_global_rank = r.local_rank, r.rank
             self.cfg["multi_gpu"] = ({"global_rank": r.rank, "local_rank": r.local_rank, "world_size": r.world_size}
                                      if r.distributed else None)
-            dist.init(self.device, r)
 
     return Runner
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -43,17 +44,13 @@ def train(
     except ImportError as exc:
         fail(f"training needs the sim and train extras ({exc}): pip install -e '.[sim,train]'")
     rank = dist.current()
-    if gpus > 1 and not rank.distributed:  # this process starts the ranks, each runs this command with gpus=1
+    if gpus > 1 and not rank.distributed:
+        # This process starts the ranks; each runs this same command line, and under torchrun's environment
+        # (rank.distributed) trains instead of launching.
         if envs % gpus:
             fail(f"--envs {envs} does not split evenly over {gpus} ranks: give a multiple of {gpus}")
-        argv = ["wbc", "train", "-t", str(trajectories), "-o", str(out), "--variant", variant,
-                "--iterations", str(iterations), "--envs", str(envs), "--device", device,
-                "--steps-per-env", str(steps_per_env), "--seed", str(seed)]
-        argv += ["--resume", str(resume)] if resume is not None else []
-        argv += ["--minutes", str(minutes)] if minutes is not None else []
-        argv += ["--json"] if as_json else []
         try:
-            code = dist.launch(gpus, device, argv)
+            code = dist.launch(gpus, device, sys.argv[1:])
         except ValueError as exc:
             fail(str(exc))
         raise typer.Exit(code)
