@@ -164,5 +164,6 @@ def test_gemm_convolutions_compute_what_the_unets_convolutions_do():
         a, b = unet(x, torch.tensor([3, 70]), c), gemm(x, torch.tensor([3, 70]), c)
     assert torch.allclose(a, b, atol=1e-5, rtol=1e-5), float((a - b).abs().max())
     policy = DiffusionPolicy(PolicyConfig(rgb_keys=(), horizon=16, down_dims=(32, 64)))
-    with pytest.raises(ValueError, match="compiled=True goes with graph=True"):
-        Sampler(policy, {}, compiled=True)
+    for option in ("compiled", "tf32"):
+        with pytest.raises(ValueError, match="go with graph=True"):
+            Sampler(policy, {}, **{option: True})

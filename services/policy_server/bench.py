@@ -81,6 +81,7 @@ def inference_bench(policy: DiffusionPolicy, runs: int = 50, warmup: int = 3) ->
         variants["graph_fp32"] = Sampler(policy, obs, graph=True)
         variants["graph_bf16"] = Sampler(policy, obs, graph=True, bf16=True)
         variants["graph_compiled_fp32"] = Sampler(policy, obs, graph=True, compiled=True)
+        variants["graph_compiled_tf32"] = Sampler(policy, obs, graph=True, compiled=True, tf32=True)
     times: dict[str, list[float]] = {k: [] for k in variants}
     gen = torch.Generator(device=device).manual_seed(0)
 
@@ -119,6 +120,8 @@ def inference_bench(policy: DiffusionPolicy, runs: int = 50, warmup: int = 3) ->
         out["graph_vs_eager_max_abs"] = float((a - b).abs().max())
         c = variants["graph_compiled_fp32"](obs, torch.Generator(device=device).manual_seed(7))
         out["compiled_vs_eager_max_abs"] = float((a - c).abs().max())  # GEMM vs cuDNN (TF32) rounding
+        c = variants["graph_compiled_tf32"](obs, torch.Generator(device=device).manual_seed(7))
+        out["compiled_tf32_vs_eager_max_abs"] = float((a - c).abs().max())
     return out
 
 
@@ -158,8 +161,10 @@ def server_process(work_dir: Path, params: dict, logs: list[str] | None = None) 
         bus.close()
 
 
-def e2e_bench(policy: DiffusionPolicy, seconds: float = 10.0, optimize: str = "cuda_graph") -> dict:
-    """The server as a process, fed frames and TCP states from here; latency of its chunks."""
+def e2e_bench(policy: DiffusionPolicy, seconds: float = 10.0, optimize: str = "cuda_graph",
+              tf32: bool = False) -> dict:
+    """The server as a process, fed frames and TCP states from here; latency of its chunks. ``optimize`` and
+    ``tf32``: the server's parameters of the same names."""
     device = str(next(policy.parameters()).device)
     logs: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -167,14 +172,14 @@ def e2e_bench(policy: DiffusionPolicy, seconds: float = 10.0, optimize: str = "c
                                umi_config(policy.cfg, down_sample_steps=5, task="toss", executed_steps=40,
                                           frequency_hz=12.0))
         policy.to(device)
-        params = {"checkpoint": str(ckpt), "device": device, "task": "toss", "optimize": optimize}
+        params = {"checkpoint": str(ckpt), "device": device, "task": "toss", "optimize": optimize, "tf32": tf32}
         with server_process(Path(tmp), params, logs) as (bus, proc):
             got = _e2e_run(policy, bus, proc, seconds)
     server = got.pop("server")
     return {"chunks": len(got["latencies"]), "chunks_per_s": len(got["latencies"]) / seconds,
             **{f"e2e_{k}": v for k, v in _pct(got["latencies"]).items()},
             "server_infer_p50_ms": server.get("infer_p50_ms"), "server_infer_p99_ms": server.get("infer_p99_ms"),
-            "optimize": optimize if device.startswith("cuda") else "none"}
+            "optimize": optimize if device.startswith("cuda") else "none", "tf32": tf32}
 
 
 def _e2e_run(policy: DiffusionPolicy, bus, proc, seconds: float) -> dict:

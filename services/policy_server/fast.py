@@ -14,6 +14,7 @@ happen during a capture).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import torch
@@ -69,15 +70,34 @@ def compiled_copy(policy: DiffusionPolicy, *, gemm_convs: bool = True, mode: str
     return p
 
 
+@contextlib.contextmanager
+def _matmul_precision(precision: str):
+    old = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision(precision)
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(old)
+
+
 class Sampler:
     """``sampler(obs, generator) -> actions`` as DiffusionPolicy.predict_action, eager (any device) or as a
     CUDA graph (``graph=True``, CUDA only). ``bf16``: the encoder and U-Net under bf16 autocast. ``compiled``:
-    the graph over compiled_copy(policy) (CUDA only; the copy takes about 30 s to compile on first use)."""
+    the graph over compiled_copy(policy) (CUDA only; the copy takes about 30 s to compile on first use).
+    ``tf32``: fp32 matmuls on TF32 tensor cores while the graph is compiled and captured (the graph keeps the
+    kernels chosen then; the process's own setting is restored afterwards). With ``compiled`` the convolutions
+    are GEMMs, so TF32 reaches them too: on an H100 13.9 ms against 30.5 ms for the plain graph, actions within
+    0.004 (docs/policy.md)."""
 
     def __init__(self, policy: DiffusionPolicy, example_obs: dict[str, torch.Tensor], *, graph: bool = False,
-                 bf16: bool = False, compiled: bool = False):
-        if compiled and not graph:
-            raise ValueError("compiled=True goes with graph=True (the compiled copy is replayed as a CUDA graph)")
+                 bf16: bool = False, compiled: bool = False, tf32: bool = False):
+        if (compiled or tf32) and not graph:
+            raise ValueError("compiled=True and tf32=True go with graph=True (they shape the captured CUDA graph)")
+        with _matmul_precision("high" if tf32 else torch.get_float32_matmul_precision()):
+            self._build(policy, example_obs, graph, bf16, compiled)
+
+    def _build(self, policy: DiffusionPolicy, example_obs: dict[str, torch.Tensor], graph: bool, bf16: bool,
+               compiled: bool) -> None:
         self.policy = compiled_copy(policy) if compiled else policy.eval()
         self.device = next(policy.parameters()).device
         if graph and self.device.type != "cuda":

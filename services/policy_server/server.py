@@ -78,6 +78,8 @@ class PolicyServer(Service):
             "cuda_graph", description="on a GPU, the sampling loop as one CUDA graph (umi_policy.fast); "
                                       "_compiled: over a TorchInductor-compiled copy with GEMM convolutions "
                                       "(1.6x faster at UMI's size on an H200; ~30 s more warm-up)")
+        tf32: bool = Field(False, description="fp32 matmuls on TF32 tensor cores in the CUDA graph (with "
+                                              "cuda_graph_compiled: 2.2x the plain graph on an H100)")
         bf16: bool = Field(False, description="encoder and U-Net under bf16 autocast")
         seed: int = 0
 
@@ -251,7 +253,8 @@ class PolicyServer(Service):
         graph = self.cfg.optimize != "none" and self.device.type == "cuda"
         example = {k: torch.from_numpy(v).to(self.device) for k, v in obs.items()}
         self.sampler = Sampler(self.policy, example, graph=graph, bf16=self.cfg.bf16,
-                               compiled=graph and self.cfg.optimize == "cuda_graph_compiled")
+                               compiled=graph and self.cfg.optimize == "cuda_graph_compiled",
+                               tf32=graph and self.cfg.tf32)
         for _ in range(2):
             self._infer(obs)
         self.infer_ms.clear()

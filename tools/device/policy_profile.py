@@ -78,11 +78,7 @@ def build(name: str, policy, obs):
                        bf16=bf16)
     if name in ("matmul_conv_compile", "matmul_conv_compile_bf16", "matmul_conv_compile_tf32"):
         # TF32: the kernels chosen while compiling and capturing stay in this graph; base keeps fp32.
-        torch.set_float32_matmul_precision("high" if name.endswith("tf32") else "highest")
-        try:
-            return Sampler(policy, obs, graph=True, bf16=bf16, compiled=True)
-        finally:
-            torch.set_float32_matmul_precision("highest")
+        return Sampler(policy, obs, graph=True, bf16=bf16, compiled=True, tf32=name.endswith("tf32"))
     raise SystemExit(f"unknown variant {name!r}")
 
 
