@@ -45,6 +45,7 @@ class RobotSpec:
     camera: CameraSpec
     foot_geoms: tuple[str, ...]
     termination_bodies: tuple[str, ...]
+    survival_allowed_bodies: tuple[str, ...]  # besides the feet, the bodies whose contacts the paper's survival allows
     gripper_width_range_m: tuple[float, float]
     payload_body: str  # massless body at the TCP; the simulator gives it a mass to model a held payload
     power_kt: tuple[float, ...]  # per joint, for the paper's power figure (umi wbc eval)

@@ -100,6 +100,9 @@ def test_tcp_follows_the_umi_convention_and_the_camera_sees_forward(model):
 def test_foot_and_termination_contacts_are_modelled(model):
     assert [model.mj.geom(g).type for g in SPEC.foot_geoms] == [mujoco.mjtGeom.mjGEOM_SPHERE] * 4
     assert set(SPEC.termination_bodies) <= set(model.contact_bodies)
+    # The survival metric counts every body's contact but the gripper's (feet have touch sensors, not these).
+    counted = {b for b, m in zip(model.contact_bodies, model.survival_mask, strict=True) if m}
+    assert counted == set(model.contact_bodies) - {"link6"} and "FL_calf" in counted
     for body in ("base", "FL_hip", "FL_thigh", "link2"):
         geoms = [g for g in range(model.mj.ngeom) if model.mj.geom_bodyid[g] == model.mj.body(body).id]
         assert any(model.mj.geom_contype[g] for g in geoms), f"{body} has no collision geom"

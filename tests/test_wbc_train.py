@@ -153,3 +153,17 @@ def test_a_masked_reset_resets_those_envs_and_leaves_the_others(toss_file):
     lo, hi = env.cfg.randomisation.kp_ratio
     ratio = env.kp[0] / env.kp_nominal
     assert bool(((ratio >= lo - 1e-6) & (ratio <= hi + 1e-6)).all())
+
+
+def test_training_ends_an_episode_on_every_contact_the_evaluation_counts(env, toss_file):
+    """terminate_on="survival" (default): the calves end an episode too, the gripper does not; "facts": the
+    official list only."""
+    from umi_traj.trajset import TrajectorySet
+
+    bodies = env.model.contact_bodies
+    ends = {b for b, m in zip(bodies, env.termination_mask.tolist(), strict=True) if m}
+    assert {"FL_calf", "RR_calf", "base", "link5"} <= ends and "link6" not in ends
+    facts = WbcEnv(env_config(num_envs=1, terminate_on="facts"), TrajectorySet.load(toss_file).pack_torch("cpu"),
+                   device="cpu")
+    official = {b for b, m in zip(bodies, facts.termination_mask.tolist(), strict=True) if m}
+    assert official == set(SPEC.termination_bodies)

@@ -78,6 +78,8 @@ SPEC = RobotSpec(
     # may touch things.
     termination_bodies=("base",) + tuple(f"{leg}_{p}" for leg in LEGS for p in ("hip", "thigh"))
     + ("arm_base", "link1", "link2", "link3", "link4", "link5"),
+    # The paper's survival (evaluation): no contact but the feet's and the gripper's (its fingers are link6 geoms).
+    survival_allowed_bodies=("link6",),
     gripper_width_range_m=(0.0, 0.088),
     # Electrical power as the paper reports it (official constants): sum |tau| * Kt * V, Kt per joint, V = 30.
     power_kt=(0.63895,) * 12 + (1.4, 1.4, 1.4, 0.424, 0.424, 0.424),

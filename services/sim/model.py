@@ -83,6 +83,7 @@ class RobotModel:
         if missing:
             raise ModelSpecMismatch(f"{path}: no contact sensor for termination bodies {missing}")
         self.termination_mask = np.array([b in self.spec.termination_bodies for b in self.contact_bodies])
+        self.survival_mask = np.array([b not in self.spec.survival_allowed_bodies for b in self.contact_bodies])
         # sensordata entries computed in the acceleration stage (forces, accelerometer): MuJoCo Warp's step1 clears
         # them, so its backend keeps a copy from step2 (see backend_warp.py).
         self.acc_stage_mask = np.zeros(m.nsensordata, dtype=bool)

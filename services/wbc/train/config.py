@@ -85,6 +85,11 @@ class EnvConfig:
     target_frame: Literal["task", "body"] = "task"
     base_start_m: tuple[float, float, float] = (-0.5, 0.0, 0.3)  # from the trajectory origin (facts)
     termination_force_n: float = 1.0
+    # Which contacts end a training episode. "facts": the official list (trunk, hips, thighs, arm links 1-5).
+    # "survival": every contact the evaluation counts as a failure (all but the feet and the gripper: the calves
+    # too). With "facts", 1500 iterations on an H100 learned to put its calves down: survival fell from 96 %
+    # (150 it) to 74 %, every failure a calf contact (docs/wbc.md).
+    terminate_on: Literal["facts", "survival"] = "survival"
     rewards: dict[str, RewardTerm] = field(default_factory=reward_table)
     curriculum: Curriculum = field(default_factory=Curriculum)
     randomisation: Randomisation = field(default_factory=Randomisation)

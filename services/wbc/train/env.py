@@ -142,7 +142,8 @@ class WbcEnv(VecEnv):
         self.foot_touch_adr = torch.tensor(m.foot_touch_adr, device=self.device)
         adr = torch.tensor(m.contact_found_adr, device=self.device)
         self.contact_force_adr = adr.unsqueeze(-1) + torch.arange(1, 4, device=self.device)  # (nb, 3)
-        self.termination_mask = torch.tensor(m.termination_mask, device=self.device)
+        self.termination_mask = torch.tensor(m.termination_mask if cfg.terminate_on == "facts" else m.survival_mask,
+                                             device=self.device)
         self.alignment_idx = torch.tensor([self.spec.joint_names.index(j) for j in
                                            cfg.rewards["body_ee_alignment"].params["joints"]], device=self.device)
         self.dr_bodies = torch.tensor([mjm.body(b).id for b in cfg.randomisation.mass_bodies], device=self.device)

@@ -21,8 +21,6 @@ from umi_wbc.controller import load_controller
 from umi_wbc.train.config import eval_config
 from umi_wbc.train.env import WbcEnv
 
-GRIPPER_BODY = "link6"  # the gripper's fingers are geoms of link6: its contacts are allowed
-
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
              seed: int = 1, episode_s: float = 17.0, progress=None) -> dict:
@@ -31,7 +29,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     policy = ctrl.policy.to(device)
     cfg = eval_config(episodes, ctrl.layout.target_times_s, ctrl.layout.target_frame, episode_s=episode_s, seed=seed)
     env = WbcEnv(cfg, TrajectorySet.load(trajectories).pack_torch(device), device=device)
-    allowed = torch.tensor([b == GRIPPER_BODY for b in env.model.contact_bodies], device=env.device)
+    counted = torch.tensor(env.model.survival_mask, device=env.device)
     kt = torch.tensor(spec.power_kt, device=env.device)
     alive = torch.ones(episodes, dtype=torch.bool, device=env.device)
     pos_sum = torch.zeros(episodes, device=env.device)
@@ -47,7 +45,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         orn_sum += torch.where(alive, env.step_orn_err_rad, 0.0)
         power_sum += torch.where(alive, (env.ctrl.abs() * kt).sum(-1) * spec.power_voltage_v, 0.0)
         steps += alive.float()
-        terminal = (env.step_contact_force_n[:, ~allowed] > cfg.termination_force_n).any(-1)
+        terminal = (env.step_contact_force_n[:, counted] > cfg.termination_force_n).any(-1)
         last = k == env.max_episode_length - 1
         # An env that is done before the last step (terminal contact, or a NaN reset) did not survive.
         alive &= ~terminal & ~(dones & torch.tensor(not last, device=env.device))

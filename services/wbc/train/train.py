@@ -142,7 +142,10 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     while done < iterations:
         # Chunks of save_interval iterations, so that a wall-clock budget ends at a checkpoint.
         chunk = min(train_cfg["save_interval"], iterations - done)
-        runner.learn(chunk, init_at_random_ep_len=resume is None and done == 0)
+        # Episodes start at random lengths in each process's first chunk, a resumed one too: its envs are new, and
+        # all of them in step would start, fall and reset together (the 1500-it H100 run, resumed at 800 without
+        # this, shows the mean episode collapse and the error oscillate for ~150 iterations after the resume).
+        runner.learn(chunk, init_at_random_ep_len=done == 0)
         runner.current_learning_iteration += 1
         done += chunk
         if dist.rank0_decides(max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s, device, rank):
