@@ -81,3 +81,29 @@ def test_hold_is_a_single_pose_forever():
     pos, quat, width = buf.sample([0.0, 3.0, 100.0])
     np.testing.assert_allclose(pos, [[0.1, 0.2, 0.3]] * 3)
     assert buf.end_s == 3.0
+
+
+def test_the_control_steps_rotation_matrices_equal_the_sampled_quaternions():
+    """sample_rotations (scalar slerp + matrix, the control path) = quat_to_matrix(sample()): random orientations
+    (half of them in the other hemisphere: the short way round), repeated ones (the small-angle branch), times
+    before, inside and after the span, and a one-pose buffer."""
+    from umi_traj.rotations import quat_to_matrix
+
+    rng = np.random.default_rng(3)
+    n = 40
+    quat = rng.normal(size=(n, 4))
+    quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
+    quat[10:14] = quat[9]  # identical neighbours
+    quat[20] = -quat[19]  # the same rotation, the other sign
+    buf = TrajectoryBuffer(0.0)
+    buf.replace(validate(np.arange(n) * 0.05, rng.normal(size=(n, 3)), quat, rng.uniform(0, 0.08, n)), 0.0)
+    times = np.concatenate(([-1.0, 0.0], rng.uniform(0, 2.0, 30), [0.5, 0.52, 1.95, 5.0]))
+    pos, q, width = buf.sample(times)
+    pos2, rot, width2 = buf.sample_rotations(times)
+    assert np.allclose(pos2, pos, atol=1e-12) and np.allclose(width2, width, atol=1e-12)
+    assert np.allclose(rot, quat_to_matrix(q), atol=1e-9)
+    one = TrajectoryBuffer()
+    one.hold(0.0, [0.1, 0.2, 0.3], quat[5], 0.04)
+    pos1, rot1, width1 = one.sample_rotations(np.array([-0.5, 0.0, 3.0]))
+    assert np.allclose(pos1, [[0.1, 0.2, 0.3]] * 3) and np.allclose(width1, 0.04)
+    assert np.allclose(rot1, quat_to_matrix(quat[5])[None].repeat(3, 0), atol=1e-12)

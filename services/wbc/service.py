@@ -46,7 +46,7 @@ from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
 from umi_robots import load_spec
-from umi_traj.rotations import quat_angle, quat_to_matrix, se3_np
+from umi_traj.rotations import quat_angle
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, load_controller
 from umi_wbc.obs import LayoutMismatch
 from umi_wbc.policy_select import PolicySelector
@@ -98,6 +98,8 @@ class WbcService(Service):
             raise ComposeError(f"services.{self.name}.params.controller: {exc}") from None
         self.rt = WbcRuntime(controller, self.spec)
         self.target_times_s = np.asarray(controller.layout.target_times_s)
+        self._now_i = int(np.argmin(np.abs(self.target_times_s)))  # the preview target due now
+        self._max_rel_m = np.asarray(cfg.max_relative_target_m)
         self.kp = np.asarray(controller.metadata["kp"])
         self.kd = np.asarray(controller.metadata["kd"])
         self.buffer = TrajectoryBuffer(cfg.smoothing_s)
@@ -266,17 +268,20 @@ class WbcService(Service):
             self.event(f"trajectory refused: {exc}")
 
     def _track(self, js, q, base, tcp, now_s: float) -> None:
-        pos, quat, width = self.buffer.sample(now_s + self.target_times_s)
+        # Every numpy call here costs microseconds on the robot's core (docs/wbc.md, "the WBC side"): the
+        # targets come as matrices from the buffer and are assembled in place.
+        pos, rot, width = self.buffer.sample_rotations(now_s + self.target_times_s)
         # Clip each target's offset from the TCP per axis (task frame): a far target cannot yank the arm.
-        lim = np.asarray(self.cfg.max_relative_target_m)
-        pos = tcp[:3, 3] + np.clip(pos - tcp[:3, 3], -lim, lim)
-        targets = se3_np(quat_to_matrix(quat), pos)
+        lim, tcp_pos = self._max_rel_m, tcp[:3, 3]
+        pos = tcp_pos + np.minimum(np.maximum(pos - tcp_pos, -lim), lim)
+        targets = np.zeros((len(pos), 4, 4))
+        targets[:, :3, :3], targets[:, :3, 3], targets[:, 3, 3] = rot, pos, 1.0
         x = StepInput(q_rad=q, dq_radps=np.asarray(js.velocity_radps),
                       gyro_radps=np.array([js.imu.angular_velocity_radps.x, js.imu.angular_velocity_radps.y,
                                            js.imu.angular_velocity_radps.z]),
                       base_in_task=base, targets_in_task=targets, tcp_in_task=tcp)
-        now_i = int(np.argmin(np.abs(self.target_times_s)))
-        self.last_pos_err_m = float(np.linalg.norm(tcp[:3, 3] - pos[now_i]))
+        now_i = self._now_i
+        self.last_pos_err_m = float(np.linalg.norm(tcp_pos - pos[now_i]))
         try:
             t0 = time.perf_counter_ns()
             q_target = self.rt.step(x)

@@ -13,11 +13,12 @@ reads a clock.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from umi_traj.rotations import quat_slerp
+from umi_traj.rotations import SMALL_ANGLE_RAD, quat_slerp
 
 HISTORY_S = 1.0  # past samples kept: preview times reach back 60 ms, and a replace blends from the old path
 
@@ -71,6 +72,26 @@ def _sample(s: Samples, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     quat = quat_slerp(s.quat_wxyz[i0], s.quat_wxyz[i1], a)
     width = s.gripper_width_m[i0] + a * (s.gripper_width_m[i1] - s.gripper_width_m[i0])
     return pos, quat, width
+
+
+def _slerp_matrix(q0: list[float], q1: list[float], a: float) -> tuple[float, ...]:
+    """The rotation matrix (row-major, 9 values) of quat_slerp(q0, q1, a), in scalar arithmetic."""
+    w0, x0, y0, z0 = q0
+    w1, x1, y1, z1 = q1
+    d = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    if d < 0.0:  # the short way round
+        w1, x1, y1, z1, d = -w1, -x1, -y1, -z1, -d
+    theta = math.acos(min(d, 1.0))
+    sin_theta = math.sin(theta)
+    if sin_theta < SMALL_ANGLE_RAD:
+        k0, k1 = 1.0 - a, a
+    else:
+        k0, k1 = math.sin((1.0 - a) * theta) / sin_theta, math.sin(a * theta) / sin_theta
+    w, x, y, z = k0 * w0 + k1 * w1, k0 * x0 + k1 * x1, k0 * y0 + k1 * y1, k0 * z0 + k1 * z1
+    s = 2.0 / (w * w + x * x + y * y + z * z)  # normalises the quaternion as quat_to_matrix does
+    return (1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y),
+            s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x),
+            s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y))
 
 
 class TrajectoryBuffer:
@@ -133,6 +154,29 @@ class TrajectoryBuffer:
                        np.concatenate((old.pos_m[past], new.pos_m[sel])),
                        np.concatenate((old.quat_wxyz[past], new.quat_wxyz[sel])),
                        np.concatenate((old.gripper_width_m[past], new.gripper_width_m[sel])))
+
+    def sample_rotations(self, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What sample() gives, with rotation matrices (K, 3, 3) for the quaternions: the control step's form.
+        The slerp and the matrix of each target are scalar arithmetic (_slerp_matrix): for the handful of preview
+        targets this and the interpolation take ~50 us on a core of this VM, where sample() and quat_to_matrix()
+        took ~160 us (each numpy call on small arrays costs microseconds; docs/wbc_service.md)."""
+        s = self._s
+        if s is None:
+            raise RuntimeError("the trajectory buffer is empty: hold() a pose first")
+        n = s.time_s.shape[0]
+        t = np.minimum(np.maximum(np.asarray(time_s, dtype=np.float64), s.time_s[0]), s.time_s[-1])
+        if n == 1:
+            i0 = i1 = np.zeros(t.shape, dtype=np.intp)
+            a = np.zeros_like(t)
+        else:
+            i1 = np.minimum(np.maximum(np.searchsorted(s.time_s, t, side="right"), 1), n - 1)  # as _sample
+            i0 = i1 - 1
+            a = (t - s.time_s[i0]) / (s.time_s[i1] - s.time_s[i0])
+        pos = s.pos_m[i0] + a[:, None] * (s.pos_m[i1] - s.pos_m[i0])
+        width = s.gripper_width_m[i0] + a * (s.gripper_width_m[i1] - s.gripper_width_m[i0])
+        rot = np.array([_slerp_matrix(q0, q1, aj) for q0, q1, aj in
+                        zip(s.quat_wxyz[i0].tolist(), s.quat_wxyz[i1].tolist(), a.tolist(), strict=True)])
+        return pos, rot.reshape(-1, 3, 3), width
 
     def sample(self, time_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(pos (..., 3), quat wxyz (..., 4), gripper width (...)) at the given times."""

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 # Below this rotation angle slerp falls back to normalised lerp (sin(theta) ~ theta: no cancellation).
-_SMALL_ANGLE_RAD = 1e-9
+SMALL_ANGLE_RAD = 1e-9
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -162,7 +162,7 @@ def quat_slerp(q0: np.ndarray, q1: np.ndarray, alpha: np.ndarray | float) -> np.
     cos_theta = np.clip(np.abs(dot), -1.0, 1.0)
     theta = np.arccos(cos_theta)
     sin_theta = np.sin(theta)
-    small = sin_theta < _SMALL_ANGLE_RAD
+    small = sin_theta < SMALL_ANGLE_RAD
     safe_sin = np.where(small, 1.0, sin_theta)
     w0 = np.where(small, 1.0 - a, np.sin((1.0 - a) * theta) / safe_sin)
     w1 = np.where(small, a, np.sin(a * theta) / safe_sin)
