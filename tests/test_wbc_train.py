@@ -167,3 +167,25 @@ def test_training_ends_an_episode_on_every_contact_the_evaluation_counts(env, to
                    device="cpu")
     official = {b for b, m in zip(bodies, facts.termination_mask.tolist(), strict=True) if m}
     assert official == set(SPEC.termination_bodies)
+
+
+def test_the_step_updates_the_envs_state_in_place(toss_file):
+    """Every state tensor keeps its storage across steps, resets and a curriculum restore (what a CUDA graph of
+    the step needs: it reads the storage it was captured with); only the step's per-env results are new."""
+    from umi_traj.trajset import TrajectorySet
+
+    env = WbcEnv(env_config(num_envs=2, seed=1), TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+    env.step(torch.zeros(2, 18))
+
+    def storage() -> dict[str, int]:
+        return {k: v.data_ptr() for k, v in vars(env).items() if isinstance(v, torch.Tensor)}
+
+    before = storage()
+    for _ in range(4):
+        env.step(torch.full((2, 18), 0.5))
+    env._reset(torch.tensor([True, False]))
+    env.set_curriculum_state(env.curriculum_state())
+    env.step(torch.zeros(2, 18))
+    after = storage()
+    moved = {k for k in before if before[k] != after.get(k)}
+    assert moved == {"step_pos_err_m", "step_orn_err_rad", "step_contact_force_n"}, moved

@@ -314,8 +314,10 @@ class WbcEnv(VecEnv):
         reward = torch.where(finite, reward, torch.zeros_like(reward))
         time_out = self.episode_length_buf >= self.max_episode_length
         dones = terminal | time_out | ~finite
-        self.err_ema = (1 - cur.ema_rate) * self.err_ema + cur.ema_rate * torch.stack(
-            (torch.nan_to_num(pos_err, nan=1.0).mean(), torch.nan_to_num(orn_err, nan=1.0).mean()))
+        # State is updated in place (here and everywhere in the step): a CUDA graph of the step would keep reading
+        # the storage it was captured with (tests/test_wbc_train.py pins this).
+        self.err_ema.mul_(1 - cur.ema_rate).add_(cur.ema_rate * torch.stack(
+            (torch.nan_to_num(pos_err, nan=1.0).mean(), torch.nan_to_num(orn_err, nan=1.0).mean())))
         log.update({"/track/pos_err_m": pos_err.mean(), "/track/orn_err_rad": orn_err.mean(),
                     "/curriculum/sigma_pos_m2": sigma_pos, "/curriculum/sigma_orn_rad": sigma_orn,
                     "/episode/terminated": terminal.float().mean(), "/episode/nan_resets": self._nan_resets.float()})
@@ -437,15 +439,16 @@ class WbcEnv(VecEnv):
         return {"sigma_level": self.sigma_level, "err_ema": self.err_ema.tolist()}
 
     def set_curriculum_state(self, state: dict) -> None:
-        self._sigma_level = torch.tensor([int(v) for v in state["sigma_level"]], dtype=torch.long, device=self.device)
-        self.err_ema = torch.tensor(state["err_ema"], dtype=torch.float32, device=self.device)
+        self._sigma_level.copy_(torch.tensor([int(v) for v in state["sigma_level"]], dtype=torch.long))
+        self.err_ema.copy_(torch.tensor(state["err_ema"], dtype=torch.float32))
 
     def curriculum_tensors(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(error EMA (2,), levels (2,)) on the device, as they are (ranks agree on them: umi_wbc.train.dist)."""
         return self.err_ema, self._sigma_level
 
     def set_curriculum_tensors(self, err_ema: torch.Tensor, level: torch.Tensor) -> None:
-        self.err_ema, self._sigma_level = err_ema.to(self.err_ema), level.to(self._sigma_level)
+        self.err_ema.copy_(err_ema)
+        self._sigma_level.copy_(level)
 
     def _step_curriculum(self, any_reset: torch.Tensor) -> None:
         """One level up per axis when its error EMA is below the next level's threshold, at steps with a reset."""
@@ -455,7 +458,7 @@ class WbcEnv(VecEnv):
             nxt = (level + 1).clamp(max=top)
             up = any_reset & (level < top) & (self.err_ema[axis] < self._thresholds[axis][nxt])
             levels.append(torch.where(up, nxt, level))
-        self._sigma_level = torch.stack(levels)
+        self._sigma_level.copy_(torch.stack(levels))
 
 
 __all__ = ["WbcEnv"]
