@@ -268,7 +268,7 @@ class WbcService(Service):
             self.event(f"trajectory refused: {exc}")
 
     def _track(self, js, q, base, tcp, now_s: float) -> None:
-        # Every numpy call here costs microseconds on the robot's core (docs/wbc.md, "the WBC side"): the
+        # Every numpy call here costs microseconds on the robot's core (docs/wbc_service.md, "the WBC side"): the
         # targets come as matrices from the buffer and are assembled in place.
         pos, rot, width = self.buffer.sample_rotations(now_s + self.target_times_s)
         # Clip each target's offset from the TCP per axis (task frame): a far target cannot yank the arm.
