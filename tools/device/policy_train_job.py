@@ -10,7 +10,12 @@
 writes $OUT/policy_train.json (the demos' size and rendering time, the training result, the loss curve) and
 $OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB). Rendering needs EGL
 there: the job tries it first and says so if it does not work (it did not on 2026-12-13); `--demos PATH` trains
-on a dataset carried there instead. Same wheels as tools/device/policy_job.py.
+on a dataset carried there instead (the image size is the dataset's). Rendered here for that:
+    umi policy demos -o .dev/demos/toss96_36.zarr.zip --kind toss --count 36 --image-px 96 --workers 2
+(56 MiB: under a call's 64 MiB carry; .dev/ is git-ignored), carried in a call of its own before the bundle's:
+    carry [".dev/demos"]:  mkdir -p /tmp/demos && cp .dev/demos/*.zarr.zip /tmp/demos/
+then, after the bundle and the wheels: python tools/device/policy_train_job.py --demos /tmp/demos/toss96_36.zarr.zip
+Same wheels as tools/device/policy_job.py.
 """
 
 from __future__ import annotations
@@ -48,6 +53,10 @@ if __name__ == "__main__":
     def save() -> None:
         (out / "policy_train.json").write_text(json.dumps(result, indent=1))
 
+    if args.demos is not None and not args.demos.is_file():
+        result["error"] = f"--demos {args.demos}: no such file (carry it in a call of its own and copy it there)"
+        save()
+        raise SystemExit(result["error"])
     ok, why = (True, "") if args.demos else egl_renders()
     if not ok:
         result["error"] = f"MuJoCo cannot render with EGL on this machine: {why}"
