@@ -199,10 +199,10 @@ class WbcEnv(VecEnv):
             else:
                 self._substeps()
 
-    def _forward_positions(self, reset: torch.Tensor | None = None) -> None:
+    def _step1(self) -> None:
         """Positions and velocities of a state written from torch (resets, pushes) for every world (step1 again
-        on an untouched world recomputes the same values); the TCP record of the envs in ``reset`` (a mask)
-        starts at their new pose. On a GPU, step1 is a CUDA graph too, so it costs no Python launches."""
+        on an untouched world recomputes the same values). On a GPU, step1 is a CUDA graph too, so it costs no
+        Python launches."""
         with wp.ScopedDevice(self._wp_device):
             if self._fwd_graph is not None:
                 wp.capture_launch(self._fwd_graph)
@@ -214,11 +214,13 @@ class WbcEnv(VecEnv):
             else:
                 mjw.step1(self.m, self.d)  # the first call compiles the kernels, outside any capture
                 self._fwd_compiled = True
-        if reset is not None:
-            m = reset.view(1, -1, 1)
-            self.tcp_pos_hist.copy_(torch.where(m, self.site_xpos[:, self.tcp_site].unsqueeze(0), self.tcp_pos_hist))
-            self.tcp_rot_hist.copy_(torch.where(m.unsqueeze(-1), self.site_xmat[:, self.tcp_site].unsqueeze(0),
-                                                self.tcp_rot_hist))
+
+    def _record_reset_tcp(self, reset: torch.Tensor) -> None:
+        """The TCP record of the envs in ``reset`` (a mask) starts at their new pose (after step1)."""
+        m = reset.view(1, -1, 1)
+        self.tcp_pos_hist.copy_(torch.where(m, self.site_xpos[:, self.tcp_site].unsqueeze(0), self.tcp_pos_hist))
+        self.tcp_rot_hist.copy_(torch.where(m.unsqueeze(-1), self.site_xmat[:, self.tcp_site].unsqueeze(0),
+                                            self.tcp_rot_hist))
 
     # --- targets ---------------------------------------------------------------------------------------------
     def _targets_in_task(self, times_s: torch.Tensor) -> torch.Tensor:
@@ -256,6 +258,16 @@ class WbcEnv(VecEnv):
                           batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        # Phases of torch work around the Warp graphs (physics; step1 after resets): each torch phase could be
+        # one CUDA graph (tools/device/env_graph_probe.py tries that), Warp's graphs cannot be launched inside one.
+        self._apply_action(actions)
+        self._physics()
+        reward, dones, time_out, log = self._after_physics()
+        self._step1()
+        self._after_step1(dones)
+        return self._obs, reward, dones, {"time_outs": time_out, "log": log}
+
+    def _apply_action(self, actions: torch.Tensor) -> None:
         cfg = self.cfg
         self.last_action.copy_(self.action)
         self.action.copy_(torch.nan_to_num(actions.clamp(-100.0, 100.0)))
@@ -266,7 +278,10 @@ class WbcEnv(VecEnv):
         self.tcp_pos_hist[: cfg.decimation] = self.tcp_pos_hist[cfg.decimation:].clone()
         self.tcp_rot_hist[: cfg.decimation] = self.tcp_rot_hist[cfg.decimation:].clone()
         self.dq_prev.copy_(self.qvel[:, 6:])
-        self._physics()
+
+    def _after_physics(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+        """Rewards, terminations, the curriculum, perturbations and resets on the state the action led to."""
+        cfg = self.cfg
         self.episode_length_buf += 1
 
         # --- rewards on the state the action led to --------------------------------------------------------
@@ -328,9 +343,11 @@ class WbcEnv(VecEnv):
         self._perturb(t_now)
         self._step_curriculum(dones.any())
         self._reset(dones)
-        self._forward_positions(dones)
+        return reward, dones, time_out, log
+
+    def _after_step1(self, reset: torch.Tensor) -> None:
+        self._record_reset_tcp(reset)
         self._obs = self._compute_obs()
-        return self._obs, reward, dones, {"time_outs": time_out, "log": log}
 
     # --- resets, randomisation, perturbations ------------------------------------------------------------
     def _uniform(self, shape, lo, hi) -> torch.Tensor:
@@ -342,8 +359,8 @@ class WbcEnv(VecEnv):
     def reset_all(self) -> None:
         every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         self._reset(every)
-        self._forward_positions(every)
-        self._obs = self._compute_obs()
+        self._step1()
+        self._after_step1(every)
 
     def _reset(self, mask: torch.Tensor) -> None:
         """Reset the envs in ``mask``: fresh draws for every env, kept where the mask is set (a few thousand
