@@ -93,7 +93,7 @@ class Sampler:
                  bf16: bool = False, compiled: bool = False, tf32: bool = False):
         if (compiled or tf32) and not graph:
             raise ValueError("compiled=True and tf32=True go with graph=True (they shape the captured CUDA graph)")
-        with _matmul_precision("high" if tf32 else torch.get_float32_matmul_precision()):
+        with _matmul_precision("high") if tf32 else contextlib.nullcontext():
             self._build(policy, example_obs, graph, bf16, compiled)
 
     def _build(self, policy: DiffusionPolicy, example_obs: dict[str, torch.Tensor], graph: bool, bf16: bool,

@@ -24,7 +24,7 @@ import torch
 
 from umi_robots import RobotSpec
 from umi_sim.model import RobotModel
-from umi_traj.rotations import se3_np
+from umi_traj.rotations import quat_to_matrix_entries, se3_np
 from umi_wbc.controller import Controller
 from umi_wbc.obs import build_actor_obs
 
@@ -46,11 +46,8 @@ class StepInput:
 def se3_from_pose(w: float, x: float, y: float, z: float, px: float, py: float, pz: float) -> np.ndarray:
     """The 4x4 transform of one pose (quaternion normalised), in scalar arithmetic: on the control path, where
     the batched numpy form costs ten times as much for a single pose."""
-    s = 2.0 / (w * w + x * x + y * y + z * z)
-    return np.array(((1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y), px),
-                     (s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x), py),
-                     (s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y), pz),
-                     (0.0, 0.0, 0.0, 1.0)))
+    r = quat_to_matrix_entries(w, x, y, z)
+    return np.array(((r[0], r[1], r[2], px), (r[3], r[4], r[5], py), (r[6], r[7], r[8], pz), (0.0, 0.0, 0.0, 1.0)))
 
 
 def mat_to_quat_np(rot: np.ndarray) -> np.ndarray:

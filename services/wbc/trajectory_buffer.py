@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from umi_traj.rotations import SMALL_ANGLE_RAD, quat_slerp
+from umi_traj.rotations import SMALL_ANGLE_RAD, quat_slerp, quat_to_matrix_entries
 
 HISTORY_S = 1.0  # past samples kept: preview times reach back 60 ms, and a replace blends from the old path
 
@@ -87,11 +87,7 @@ def _slerp_matrix(q0: list[float], q1: list[float], a: float) -> tuple[float, ..
         k0, k1 = 1.0 - a, a
     else:
         k0, k1 = math.sin((1.0 - a) * theta) / sin_theta, math.sin(a * theta) / sin_theta
-    w, x, y, z = k0 * w0 + k1 * w1, k0 * x0 + k1 * x1, k0 * y0 + k1 * y1, k0 * z0 + k1 * z1
-    s = 2.0 / (w * w + x * x + y * y + z * z)  # normalises the quaternion as quat_to_matrix does
-    return (1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y),
-            s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x),
-            s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y))
+    return quat_to_matrix_entries(k0 * w0 + k1 * w1, k0 * x0 + k1 * x1, k0 * y0 + k1 * y1, k0 * z0 + k1 * z1)
 
 
 class TrajectoryBuffer:

@@ -68,6 +68,15 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     return scale * q[..., 1:]
 
 
+def quat_to_matrix_entries(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """One quaternion's rotation matrix (row-major, 9 floats; the quaternion need not be unit), in scalar
+    arithmetic: for single poses on the control path, where numpy's per-call cost dominates."""
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return (1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y),
+            s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x),
+            s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y))
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     w, x, y, z = np.moveaxis(quat_normalize(q), -1, 0)
     return np.stack(
