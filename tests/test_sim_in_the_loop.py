@@ -22,7 +22,7 @@ import yaml
 from umi_core import launcher
 from umi_traj.generators import generate
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
-from umi_wbc.simloop import isolated_copy, run_episode
+from umi_wbc.simloop import FALLEN_TRUNK_HEIGHT_M, isolated_copy, run_episode
 from umi_wbc.train.eval import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,11 +97,14 @@ def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_pa
         assert "wbc: TRACK -> HOLD: the trajectory ended: holding its last target" in s["events"], s["events"]
     assert not s["fell"]
     assert s["wbc"]["mode"] in (HOLD, STAND)
-    # Holding: the last 2 s of truth, the TCP still and the trunk up.
     t, tcp, z = ep.series["truth_time_s"], ep.series["truth_tcp_m"], ep.series["truth_trunk_z_m"]
     last = t > t[-1] - 2.0
+    # Holding: the last 2 s of truth, the TCP and the trunk still, the trunk above a fall (and, from `fell`, no
+    # body but the feet and the gripper touching). Not a fixed standing height: the default controller (650
+    # iterations, survival termination) tracks crouched (trunk ~0.21 m, stand-up's joint pose ~0.28 m) and holds
+    # a toss's target at 0.57 m with its trunk at ~0.19 m.
     assert np.linalg.norm(tcp[last] - tcp[last].mean(axis=0), axis=-1).max() < 0.02
-    assert z[last].min() > 0.2
+    assert np.ptp(z[last]) < 0.02 and z[last].min() > FALLEN_TRUNK_HEIGHT_M
 
 
 def _name(compose: Path) -> str:

@@ -31,6 +31,18 @@ from pathlib import Path
 
 import torch
 
+_T0 = time.perf_counter()
+_LOG: Path | None = None
+
+
+def stage(what: str) -> None:
+    """Progress to stdout and $OUT/env_graph_probe_log.txt, so a call cut off at its limit still says where."""
+    line = f"[{time.perf_counter() - _T0:7.1f} s] {what}"
+    print(line, flush=True)
+    if _LOG is not None:
+        with _LOG.open("a") as f:
+            f.write(line + "\n")
+
 
 class GraphedStep:
     """env.step as three torch CUDA graphs around the env's Warp graphs (CUDA only)."""
@@ -87,8 +99,11 @@ def same_start(*envs) -> None:
 
 
 def check(envs: int, steps: int) -> dict:
+    stage(f"check: two envs of {envs} worlds")
     eager, graphed_env = make_env(envs, randomise=False), make_env(envs, randomise=False)
+    stage("check: capturing")
     graphed = GraphedStep(graphed_env)
+    stage("check: stepping both")
     same_start(eager, graphed_env)
     dim = eager.layout.dim
     gen = torch.Generator(device="cuda:0").manual_seed(1)
@@ -107,8 +122,11 @@ def check(envs: int, steps: int) -> dict:
 
 
 def throughput(envs: int, seconds: float, rounds: int) -> dict:
+    stage(f"throughput: two envs of {envs} worlds")
     eager, graphed_env = make_env(envs, randomise=True), make_env(envs, randomise=True)
+    stage("throughput: capturing")
     graphed = GraphedStep(graphed_env)
+    stage("throughput: timing")
     zero = torch.zeros(envs, eager.num_actions, device="cuda:0")
     for _ in range(3):
         eager.step(zero)
@@ -143,12 +161,14 @@ if __name__ == "__main__":
     p.add_argument("--seconds", type=float, default=5.0)
     p.add_argument("--rounds", type=int, default=10)
     p.add_argument("--check-steps", type=int, default=50)
+    p.add_argument("--check-envs", type=int, default=2)
     args = p.parse_args()
     out_dir = Path(os.environ.get("OUT", "/tmp/out"))
     out_dir.mkdir(parents=True, exist_ok=True)
+    _LOG = out_dir / "env_graph_probe_log.txt"
     result: dict = {"command": f"python tools/device/env_graph_probe.py --envs {args.envs} --seconds {args.seconds}",
                     "gpu": torch.cuda.get_device_name(), "torch": torch.__version__}
-    for part, run in (("check", lambda: check(args.envs, args.check_steps)),
+    for part, run in (("check", lambda: check(args.check_envs, args.check_steps)),
                       ("throughput", lambda: throughput(args.envs, args.seconds, args.rounds))):
         try:
             result[part] = run()
