@@ -94,6 +94,18 @@ def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
         load_controller(out, SPEC, expected=ObsLayout(SPEC.joint_names, SPEC.default_joint_pos_rad))
 
 
+def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
+    from umi_wbc.train.train import train
+
+    train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
+          entropy_coef=0.0, init_std=0.3)
+    ppo = json.loads((tmp_path / "run" / "config.json").read_text())["ppo"]
+    assert ppo["algorithm"]["entropy_coef"] == 0.0
+    assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
+    row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
+    assert abs(row["action_std"] - 0.3) < 0.05, row["action_std"]  # the default starts at 1.0
+
+
 def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_path):
     from helpers import umi_cli
 

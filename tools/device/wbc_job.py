@@ -105,6 +105,8 @@ def train_and_eval(
         device=ARGS.device,
         max_wall_s=max_wall_s,
         resume=resume,
+        entropy_coef=getattr(ARGS, "entropy_coef", None),
+        init_std=getattr(ARGS, "init_std", None),
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -177,6 +179,8 @@ if __name__ == "__main__":
     m.add_argument("--iterations", type=int, default=3000)
     m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/ours from its last checkpoint")
     m.add_argument("--no-bench", dest="bench", action="store_false")
+    m.add_argument("--entropy-coef", type=float, help="PPO entropy bonus (default: the facts' 0.01)")
+    m.add_argument("--init-std", type=float, help="starting action noise std (default: the facts' 1.0)")
     a = sub.add_parser("ablate")
     a.add_argument("--iterations", type=int, required=True)
     a.add_argument("--variants", default="ours,no_preview,body_frame,random_traj,deepwbc")

@@ -118,9 +118,12 @@ def eval_config(num_envs: int, target_times_s: tuple[float, ...], target_frame: 
     return cfg
 
 
-def ppo_config(num_steps_per_env: int = 24, max_iterations: int = 1500, fast: bool = True) -> dict:
+def ppo_config(num_steps_per_env: int = 24, max_iterations: int = 1500, fast: bool = True,
+               entropy_coef: float = 0.01, init_std: float = 1.0) -> dict:
     """rsl-rl-lib 5.5.1 OnPolicyRunner config. fast=True: mjlab/legged_gym's 5 epochs x 4 minibatches and
-    512-256-128 MLPs; fast=False: the official 32 epochs and 128-64-32 (facts)."""
+    512-256-128 MLPs; fast=False: the official 32 epochs and 128-64-32 (facts). entropy_coef and init_std
+    (the action noise's starting standard deviation) are the facts' values by default; lower ones are the knob
+    for short budgets (docs/wbc.md)."""
     hidden = [512, 256, 128] if fast else [128, 64, 32]
     return {
         "num_steps_per_env": num_steps_per_env,
@@ -137,13 +140,13 @@ def ppo_config(num_steps_per_env: int = 24, max_iterations: int = 1500, fast: bo
             "desired_kl": 0.01,
             "gamma": 0.99,
             "lam": 0.95,
-            "entropy_coef": 0.01,
+            "entropy_coef": entropy_coef,
             "clip_param": 0.2,
             "max_grad_norm": 1.0,
             "value_loss_coef": 1.0,
             "use_clipped_value_loss": True,
         },
         "actor": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu",
-                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0}},
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": init_std}},
         "critic": {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu"},
     }

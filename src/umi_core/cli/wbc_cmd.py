@@ -33,6 +33,10 @@ def train(
     = None,
     gpus: Annotated[int, typer.Option(min=1, help="ranks on this host, one per GPU (with --device cpu: gloo "
                                                   "processes); --envs is their total")] = 1,
+    entropy_coef: Annotated[float | None, typer.Option(min=0.0, help="PPO entropy bonus (default: the facts' "
+                                                                      "0.01)")] = None,
+    init_std: Annotated[float | None, typer.Option(min=1e-3, help="starting action noise std (default: the "
+                                                                  "facts' 1.0)")] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
@@ -73,7 +77,7 @@ def train(
             result = run_train(trajectories, out, variant=variant, iterations=iterations, num_envs=envs,
                                device=device, seed=seed, resume=resume, num_steps_per_env=steps_per_env,
                                max_wall_s=None if minutes is None else minutes * 60.0,
-                               progress=progress)
+                               progress=progress, entropy_coef=entropy_coef, init_std=init_std)
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if not rank.main:
