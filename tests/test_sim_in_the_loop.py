@@ -108,11 +108,12 @@ def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_pa
     assert np.ptp(z[last]) < 0.02 and z[last].min() > FALLEN_TRUNK_HEIGHT_M
 
 
-@pytest.mark.parametrize("stall_s", [0.2, 0.4])
-def test_a_stalled_wbc_process_is_ridden_out(sim_compose, tmp_path, stall_s):
-    """The WBC's process frozen (SIGSTOP) mid-toss, as a loaded machine can do to it: for 0.2 s the sim holds the
-    last command (its command timeout is 0.25 s); for 0.4 s it damps for the last 0.15 s. The WBC then finds its
-    inputs stale for a step or two and must come back without the robot falling."""
+def test_a_stalled_wbc_process_is_ridden_out(sim_compose, tmp_path):
+    """The WBC's process frozen (SIGSTOP) for 0.4 s mid-toss, as a loaded machine can do to it: the sim holds the
+    last command for its command timeout (0.25 s), then damps for the rest. The WBC then finds its inputs stale
+    for a step or two and must come back without the robot falling. (A 0.2 s stall, inside the sim's timeout,
+    passed 4 of 4 runs on this VM as well; left out of CI for its time.)"""
+    stall_s = 0.4
     state: dict = {}
 
     def during(t_s: float, watch) -> bool:
@@ -134,8 +135,8 @@ def test_a_stalled_wbc_process_is_ridden_out(sim_compose, tmp_path, stall_s):
     assert "stalled_at" in state, (state, s["events"])
     assert not s["fell"], s.get("fell_at_s")
     # Back to tracking (TRACK -> STAND on the stale inputs, STAND -> TRACK on a trajectory that starts near the
-    # TCP again, or no mode change at all for the short stall), and on the toss's slow part tracking as before:
-    # this VM, the 650-iteration default, 4 runs: at most 1.2 cm from 2 to 5 s after the stall.
+    # TCP again), and on the toss's slow part tracking as before: this VM, the 650-iteration default, 4 runs: at
+    # most 1.2 cm from 2 to 5 s after the stall.
     assert s["wbc"]["mode"] == TRACK, s["events"]
     t, err = ep.series["time_s"], ep.series["pos_err_m"]
     after = (t >= state["stalled_at"] + 2.0) & (t < state["stalled_at"] + 5.0)
