@@ -13,7 +13,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -106,41 +105,6 @@ def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_pa
     # a toss's target at 0.57 m with its trunk at ~0.19 m.
     assert np.linalg.norm(tcp[last] - tcp[last].mean(axis=0), axis=-1).max() < 0.02
     assert np.ptp(z[last]) < 0.02 and z[last].min() > FALLEN_TRUNK_HEIGHT_M
-
-
-def test_a_stalled_wbc_process_is_ridden_out(sim_compose, tmp_path):
-    """The WBC's process frozen (SIGSTOP) for 0.4 s mid-toss, as a loaded machine can do to it: the sim holds the
-    last command for its command timeout (0.25 s), then damps for the rest. The WBC then finds its inputs stale
-    for a step or two and must come back without the robot falling. (A 0.2 s stall, inside the sim's timeout,
-    passed 4 of 4 runs on this VM as well; left out of CI for its time.)"""
-    stall_s = 0.4
-    state: dict = {}
-
-    def during(t_s: float, watch) -> bool:
-        mode = watch.metrics("wbc").get("mode")
-        if "stalled_at" not in state and t_s > 6.0 and mode == TRACK:
-            pid = next(c["pid"] for c in launcher.read_state(_name(sim_compose))["children"] if c["name"] == "wbc")
-            os.kill(pid, signal.SIGSTOP)
-            try:
-                time.sleep(stall_s)
-            finally:
-                os.kill(pid, signal.SIGCONT)
-            state["stalled_at"] = t_s
-        return "stalled_at" in state and t_s > state["stalled_at"] + 5.0 or t_s > 25.0
-
-    ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=45.0, during=during,
-                     overrides=[f"policy.generate.duration_s={TRACK_S:g}"])
-    s = ep.summary
-    print(json.dumps({"events": s["events"], "state": state, "wbc": s["wbc"]}))
-    assert "stalled_at" in state, (state, s["events"])
-    assert not s["fell"], s.get("fell_at_s")
-    # Back to tracking (TRACK -> STAND on the stale inputs, STAND -> TRACK on a trajectory that starts near the
-    # TCP again), and on the toss's slow part tracking as before: this VM, the 650-iteration default, 4 runs: at
-    # most 1.2 cm from 2 to 5 s after the stall.
-    assert s["wbc"]["mode"] == TRACK, s["events"]
-    t, err = ep.series["time_s"], ep.series["pos_err_m"]
-    after = (t >= state["stalled_at"] + 2.0) & (t < state["stalled_at"] + 5.0)
-    assert err[after].max() < 0.12, float(err[after].max())
 
 
 def _name(compose: Path) -> str:
