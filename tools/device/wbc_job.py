@@ -105,8 +105,8 @@ def train_and_eval(
         device=ARGS.device,
         max_wall_s=max_wall_s,
         resume=resume,
-        entropy_coef=getattr(ARGS, "entropy_coef", None),
-        init_std=getattr(ARGS, "init_std", None),
+        entropy_coef=ARGS.entropy_coef,
+        init_std=ARGS.init_std,
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -179,8 +179,6 @@ if __name__ == "__main__":
     m.add_argument("--iterations", type=int, default=3000)
     m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/ours from its last checkpoint")
     m.add_argument("--no-bench", dest="bench", action="store_false")
-    m.add_argument("--entropy-coef", type=float, help="PPO entropy bonus (default: the facts' 0.01)")
-    m.add_argument("--init-std", type=float, help="starting action noise std (default: the facts' 1.0)")
     a = sub.add_parser("ablate")
     a.add_argument("--iterations", type=int, required=True)
     a.add_argument("--variants", default="ours,no_preview,body_frame,random_traj,deepwbc")
@@ -192,6 +190,8 @@ if __name__ == "__main__":
         q.add_argument("--episodes", type=int, default=500)
         q.add_argument("--episode-s", type=float, default=17.0)
         q.add_argument("--traj-count", type=int, default=1000)
+        q.add_argument("--entropy-coef", type=float, help="PPO entropy bonus (default: the facts' 0.01)")
+        q.add_argument("--init-std", type=float, help="starting action noise std (default: the facts' 1.0)")
     args = ARGS = p.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
