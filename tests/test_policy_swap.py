@@ -62,9 +62,12 @@ def test_swap_refuse_and_fail_over_while_tracking(stack):
     assert {"a", "b", "d"} <= set(rows) and rows["a"]["task"] == "replay" and rows["a"]["ready"] is True
     assert rows["d"]["task"] == "cup" and rows["d"]["ready"] is True  # the diffusion server, after its warm-up
 
-    # To the diffusion server and back, while tracking: its chunks are followed.
+    # To the diffusion server and back, while tracking: its chunks are followed, and ee/state says so.
+    ee = s.bus.subscriber("ee/state")
+    wait_for(lambda: ee.latest is not None and ee.latest.following_policy_id == "a", 5.0, what="ee/state: a")
     out, sel = cli(s, "use", "d", "--json")
     assert out.returncode == 0 and sel["selected"] == "d" and sel["previous"] == "a"
+    wait_for(lambda: ee.latest.following_policy_id == "d", 2.0, what="ee/state: following d")
     def accepted(m: dict) -> float:
         return m.get("trajectories", 0.0) - m.get("rejected_trajectories", 0.0)
 

@@ -41,14 +41,16 @@ def reach_episodes(n: int = 8, frames: int = 90, seed: int = 0, span_m: float = 
     return episodes
 
 
-def bounded_reach_checkpoint(d: Path) -> Path:
-    """A small low-dim diffusion policy (cup task) trained for 60 CPU steps on reaches of +-2 cm, with its action
+def bounded_reach_checkpoint(d: Path, span_m: float = 0.02) -> Path:
+    """A small low-dim diffusion policy (cup task) trained for 60 CPU steps on reaches of +-span_m, with its action
     rotations range-normalised: whatever it learnt, its targets stay within a few cm and degrees of the TCP, so
     the WBC follows it (with UMI's identity normalisation of the 6D rotation, so brief a training leaves its
-    rotations arbitrary: 1-3 rad off). For the tests that run a diffusion server in a stack."""
+    rotations arbitrary: 1-3 rad off). For the tests that run a diffusion server in a stack. Each chunk starts
+    at the TCP, so followed for long its targets drift (a random walk of a few cm/s: it sees only where it has
+    been, relative to where it is)."""
     from umi_policy.train import train
 
-    write_replay_buffer(d / "reach.zarr.zip", reach_episodes(span_m=0.02, rot_sigma_rad=0.05))
+    write_replay_buffer(d / "reach.zarr.zip", reach_episodes(span_m=span_m, rot_sigma_rad=0.05))
     r = train(d / "reach.zarr.zip", d / "run", task="cup", cameras=(), steps=60, batch_size=32, lr=1e-3,
               device="cpu", model_overrides={"down_dims": (32, 64)}, action_rotation="range")
     return Path(r["checkpoint"])

@@ -140,11 +140,21 @@ def test_demo_json_keys_mcap_and_png(sim_compose, tmp_path):
     assert launcher.read_state(_name(sim_compose)) is None, "the demo left the composition running"
 
 
-def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch):
-    """Two policy servers (replay policies "a" and "b" playing the same toss) in compose/sim.yaml: the WBC
-    follows a, `umi policy use b` swaps while tracking, `use a` swaps back, a's process is killed: the WBC holds
-    and fails over to b (its fallback). No fall, the tracking error stays bounded, and every selection event
-    is in the recording (the WBC's status)."""
+@pytest.fixture(scope="module")
+def diffusion_checkpoint(tmp_path_factory):
+    from test_policy_train import bounded_reach_checkpoint
+
+    return bounded_reach_checkpoint(tmp_path_factory.mktemp("policy"), span_m=0.005)
+
+
+def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffusion_checkpoint):
+    """Three policy servers in compose/sim.yaml: replay policies "a" and "b" playing the same toss, and "d", a
+    diffusion policy server (umi_policy.server on the CPU, serving test_policy_train.bounded_reach_checkpoint: a
+    small low-dim policy whose chunks stay within a few cm of the TCP). The WBC follows a; `umi policy use b`
+    swaps while tracking the toss's fast phase, `use a` swaps back; `use d` hands the robot to the diffusion
+    server for 1.5 s (its chunks tracked by the committed controller in the physics), `use a` takes it back;
+    a's process is killed: the WBC holds and fails over to b (its fallback). No fall, the tracking error stays
+    bounded, and every selection event is in the recording (the WBC's status)."""
     from umi_core.record import read_messages
 
     monkeypatch.setenv(launcher.STATE_DIR_ENV, str(tmp_path / "state"))
@@ -155,6 +165,10 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch):
         b = yaml.safe_load(yaml.safe_dump(a))
         b["params"]["policy_id"] = "b"
         doc["services"]["policy_b"] = b
+        # One torch thread: the sampler beside the sim and the WBC on a 2-core machine.
+        doc["services"]["d"] = {"host": "local", "run": "umi_policy.server:PolicyServer", "restart": "no",
+                                "params": {"checkpoint": str(diffusion_checkpoint), "device": "cpu", "ema": False,
+                                           "cpu_threads": 1}}
         doc["services"]["wbc"]["params"].update(policy_id="a", fallback_policy="b")
 
     compose = isolated_copy(ROOT / "compose" / "sim.yaml", tmp_path, edit)
@@ -165,18 +179,26 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch):
                              text=True, timeout=60)
         assert out.returncode == 0, out.stderr
 
+    def accepted(m: dict) -> float:
+        return m.get("trajectories", 0.0) - m.get("rejected_trajectories", 0.0)
+
+    # (event, seconds after the one before it, what to do): the toss's fast phase is 3-5 s into tracking, its
+    # target holds still from ~5.5 s; the swaps to and from d fall in that still part.
+    steps = [("b_at", 4.0, lambda: use("b")), ("a_at", 3.0, lambda: use("a")), ("d_at", 1.0, lambda: use("d")),
+             ("back_at", 1.5, lambda: use("a")), ("killed_at", 2.0, lambda: os.kill(next(
+                 c["pid"] for c in launcher.read_state(_name(compose))["children"] if c["name"] == "policy"),
+                 signal.SIGKILL))]
+
     def during(t_s: float, watch) -> bool:
-        mode = watch.metrics("wbc").get("mode")
-        if "b_at" not in state and t_s > 4.0 and mode == TRACK:
-            use("b")
-            state["b_at"] = t_s
-        elif "b_at" in state and "a_at" not in state and t_s > state["b_at"] + 3.0:
-            use("a")
-            state["a_at"] = t_s
-        elif "a_at" in state and "killed_at" not in state and t_s > state["a_at"] + 3.0:
-            pid = next(c["pid"] for c in launcher.read_state(_name(compose))["children"] if c["name"] == "policy")
-            os.kill(pid, signal.SIGKILL)
-            state["killed_at"] = t_s
+        m = watch.metrics("wbc")
+        done = [name for name, _, _ in steps if name in state]
+        if len(done) < len(steps):
+            name, after_s, act = steps[len(done)]
+            since = state[done[-1]] if done else 0.0
+            if t_s > since + after_s and (done or m.get("mode") == TRACK):
+                act()
+                state[name] = t_s
+                state[f"accepted_{name}"] = accepted(m)
         return "killed_at" in state and t_s > state["killed_at"] + 4.0 or t_s > 30.0
 
     ep = run_episode(compose, tmp_path / "rec", timeout_s=60.0, during=during,
@@ -185,18 +207,22 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch):
     print(json.dumps({"events": s["events"], "state": state}))  # with -s: what the WBC said, if an assert fails
     assert "killed_at" in state, (state, s["events"])
     assert not s["fell"], s.get("fell_at_s")
-    assert s["wbc"]["policy_swaps"] == 2.0 and s["wbc"]["policy_failovers"] == 1.0, s["wbc"]
+    assert s["wbc"]["policy_swaps"] == 4.0 and s["wbc"]["policy_failovers"] == 1.0, s["wbc"]
     assert s["wbc"]["mode"] == TRACK  # following b to the end of its toss
+    # d's chunks (5 Hz) were followed while it was selected.
+    assert state["accepted_back_at"] >= state["accepted_d_at"] + 4, state
     # Bounded: after each swap and after the failover, the error stays at what this controller shows on the toss
-    # without any swap (its fast phase, 3-5 s in, reaches ~33 cm there; the slow rest stays under ~10 cm).
+    # without any swap (its fast phase, 3-5 s in, reaches ~33 cm there; the still part stays under ~5 cm); back
+    # from d, the step is where d's chunks took the TCP in 1.5 s (docs/policy.md: they drift ~7 cm/s).
     t, err = ep.series["time_s"], ep.series["pos_err_m"]
-    windows = {name: float(err[(t >= state[name]) & (t < state[name] + 2.0)].max()) for name in
-               ("b_at", "a_at", "killed_at")}
+    windows = {name: float(err[(t >= state[name]) & (t < state[name] + 1.5)].max()) for name, _, _ in steps}
     print(json.dumps({"pos_err_cm": s["pos_err_cm"], "window_max_m": windows, "state": state}))
-    assert windows["a_at"] < 0.12 and windows["killed_at"] < 0.12, windows  # slow part of the toss
+    assert max(windows["a_at"], windows["d_at"], windows["killed_at"]) < 0.12, windows
+    assert windows["back_at"] < 0.2, windows
     # During the toss's fast phase, where this controller lags by ~35 cm with no swap at all (a fall is
     # caught above): only a gross jump would exceed this.
     assert windows["b_at"] < 0.6, windows
     events = {m.message.last_event for m in read_messages(ep.recording) if m.topic.endswith("/svc/wbc/status")}
-    assert {"policy selected: a -> b", "policy selected: b -> a"} <= events, events
+    assert {"policy selected: a -> b", "policy selected: b -> a", "policy selected: a -> d",
+            "policy selected: d -> a"} <= events, events
     assert any("policy server 'a'" in e and "failover: following b" in e for e in events), events

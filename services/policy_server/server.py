@@ -81,6 +81,9 @@ class PolicyServer(Service):
         tf32: bool = Field(False, description="fp32 matmuls on TF32 tensor cores in the CUDA graph (with "
                                               "cuda_graph_compiled: 2.2x the plain graph on an H100)")
         bf16: bool = Field(False, description="encoder and U-Net under bf16 autocast")
+        cpu_threads: int | None = Field(None, ge=1, description="torch's threads when inferring on the CPU "
+                                        "(default: torch's own, one per core); 1 beside a simulator and a WBC "
+                                        "on a small machine, so the sampler does not take every core")
         seed: int = 0
 
     cfg: Config
@@ -115,6 +118,8 @@ class PolicyServer(Service):
                                    else "cpu")
         if str(self.device) != cfg.device:
             self.event(f"{cfg.device} is not available: inference on the CPU")
+        if self.device.type == "cpu" and cfg.cpu_threads is not None:
+            torch.set_num_threads(cfg.cpu_threads)
         self.policy.to(self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.sha256 = sha256_of(path)

@@ -339,6 +339,7 @@ class WbcService(Service):
         p.x, p.y, p.z = tcp[:3, 3]
         o.w, o.x, o.y, o.z = quat
         e.gripper_width_m = width
+        e.following_policy_id = self.selector.selected
         self.ee_pub.publish(e, stamp_ns=now_ns())
 
     def metrics(self) -> dict[str, float]:

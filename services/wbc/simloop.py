@@ -73,6 +73,7 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
     truth: list[msgs.SimTruth] = []
     wbc_side_ms: list[float] = []
     names: dict[str, str | None] = {}
+    following = ""  # the policy server the WBC follows ('' = any)
     for rec in read_messages(path, truncated=truncated):
         if rec.topic not in names:
             names[rec.topic] = next((n for n, k in keys if k.intersects(zenoh.KeyExpr(rec.topic))), None)
@@ -87,8 +88,14 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
                 # control path (the state's delivery to it, its wake-up, its step), on the host clock both share
                 # in a one-host composition.
                 wbc_side_ms.append((h.sent_ns - h.stamp_ns) / 1e6)
+        elif name == "ee/state":
+            following = rec.message.following_policy_id
         elif name == "ee/trajectory":
-            chunks.append((rec.log_time_ns, rec.message))
+            # Only the chunks of the server the WBC followed when they came (its ee/state says which; with several
+            # servers in a composition the others' chunks are ignored by the WBC and here). The file is in
+            # receive order, so the ee/state before a chunk is the selection then (up to one 20 ms step).
+            if not following or rec.message.policy_id == following:
+                chunks.append((rec.log_time_ns, rec.message))
         elif name == "sim/truth" and (until_ns is None or rec.message.header.stamp_ns <= until_ns):
             truth.append(rec.message)
     truth.sort(key=lambda m: m.header.stamp_ns)

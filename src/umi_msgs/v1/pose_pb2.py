@@ -26,7 +26,7 @@ from umi_msgs.v1 import geometry_pb2 as umi__msgs_dot_v1_dot_geometry__pb2
 from umi_msgs.v1 import header_pb2 as umi__msgs_dot_v1_dot_header__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16umi_msgs/v1/pose.proto\x12\x06umi.v1\x1a\x1aumi_msgs/v1/geometry.proto\x1a\x18umi_msgs/v1/header.proto\"\xc3\x02\n\x08\x42\x61sePose\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12\"\n\x0c\x62\x61se_in_task\x18\x02 \x01(\x0b\x32\x0c.umi.v1.Pose\x12!\n\nbase_twist\x18\x03 \x01(\x0b\x32\r.umi.v1.Twist\x12\'\n\x06source\x18\x04 \x01(\x0e\x32\x17.umi.v1.BasePose.Source\x12\x1b\n\x13\x65stimated_latency_s\x18\x05 \x01(\x01\x12\x13\n\x0breset_count\x18\x06 \x01(\r\"u\n\x06Source\x12\x16\n\x12SOURCE_UNSPECIFIED\x10\x00\x12\x14\n\x10SOURCE_SIM_TRUTH\x10\x01\x12\x15\n\x11SOURCE_IPHONE_VIO\x10\x02\x12\x10\n\x0cSOURCE_MOCAP\x10\x03\x12\x14\n\x10SOURCE_PREDICTED\x10\x04\"\x87\x01\n\x07\x45\x45State\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12!\n\x0btcp_in_task\x18\x02 \x01(\x0b\x32\x0c.umi.v1.Pose\x12 \n\ttcp_twist\x18\x03 \x01(\x0b\x32\r.umi.v1.Twist\x12\x17\n\x0fgripper_width_m\x18\x04 \x01(\x01\"Y\n\nEEWaypoint\x12\x0f\n\x07time_ns\x18\x01 \x01(\x03\x12!\n\x0btcp_in_task\x18\x02 \x01(\x0b\x32\x0c.umi.v1.Pose\x12\x17\n\x0fgripper_width_m\x18\x03 \x01(\x01\"|\n\x0c\x45\x45Trajectory\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12\x11\n\tpolicy_id\x18\x02 \x01(\t\x12\x12\n\ngeneration\x18\x03 \x01(\x04\x12%\n\twaypoints\x18\x04 \x03(\x0b\x32\x12.umi.v1.EEWaypointb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16umi_msgs/v1/pose.proto\x12\x06umi.v1\x1a\x1aumi_msgs/v1/geometry.proto\x1a\x18umi_msgs/v1/header.proto\"\xc3\x02\n\x08\x42\x61sePose\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12\"\n\x0c\x62\x61se_in_task\x18\x02 \x01(\x0b\x32\x0c.umi.v1.Pose\x12!\n\nbase_twist\x18\x03 \x01(\x0b\x32\r.umi.v1.Twist\x12\'\n\x06source\x18\x04 \x01(\x0e\x32\x17.umi.v1.BasePose.Source\x12\x1b\n\x13\x65stimated_latency_s\x18\x05 \x01(\x01\x12\x13\n\x0breset_count\x18\x06 \x01(\r\"u\n\x06Source\x12\x16\n\x12SOURCE_UNSPECIFIED\x10\x00\x12\x14\n\x10SOURCE_SIM_TRUTH\x10\x01\x12\x15\n\x11SOURCE_IPHONE_VIO\x10\x02\x12\x10\n\x0cSOURCE_MOCAP\x10\x03\x12\x14\n\x10SOURCE_PREDICTED\x10\x04\"\xa4\x01\n\x07\x45\x45State\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12!\n\x0btcp_in_task\x18\x02 \x01(\x0b\x32\x0c.umi.v1.Pose\x12 \n\ttcp_twist\x18\x03 \x01(\x0b\x32\r.umi.v1.Twist\x12\x17\n\x0fgripper_width_m\x18\x04 \x01(\x01\x12\x1b\n\x13\x66ollowing_policy_id\x18\x05 \x01(\t\"Y\n\nEEWaypoint\x12\x0f\n\x07time_ns\x18\x01 \x01(\x03\x12!\n\x0btcp_in_task\x18\x02 \x01(\x0b\x32\x0c.umi.v1.Pose\x12\x17\n\x0fgripper_width_m\x18\x03 \x01(\x01\"|\n\x0c\x45\x45Trajectory\x12\x1e\n\x06header\x18\x01 \x01(\x0b\x32\x0e.umi.v1.Header\x12\x11\n\tpolicy_id\x18\x02 \x01(\t\x12\x12\n\ngeneration\x18\x03 \x01(\x04\x12%\n\twaypoints\x18\x04 \x03(\x0b\x32\x12.umi.v1.EEWaypointb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -38,9 +38,9 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_BASEPOSE_SOURCE']._serialized_start=295
   _globals['_BASEPOSE_SOURCE']._serialized_end=412
   _globals['_EESTATE']._serialized_start=415
-  _globals['_EESTATE']._serialized_end=550
-  _globals['_EEWAYPOINT']._serialized_start=552
-  _globals['_EEWAYPOINT']._serialized_end=641
-  _globals['_EETRAJECTORY']._serialized_start=643
-  _globals['_EETRAJECTORY']._serialized_end=767
+  _globals['_EESTATE']._serialized_end=579
+  _globals['_EEWAYPOINT']._serialized_start=581
+  _globals['_EEWAYPOINT']._serialized_end=670
+  _globals['_EETRAJECTORY']._serialized_start=672
+  _globals['_EETRAJECTORY']._serialized_end=796
 # @@protoc_insertion_point(module_scope)

@@ -38,16 +38,18 @@ class BasePose(_message.Message):
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., base_in_task: _Optional[_Union[_geometry_pb2.Pose, _Mapping]] = ..., base_twist: _Optional[_Union[_geometry_pb2.Twist, _Mapping]] = ..., source: _Optional[_Union[BasePose.Source, str]] = ..., estimated_latency_s: _Optional[float] = ..., reset_count: _Optional[int] = ...) -> None: ...
 
 class EEState(_message.Message):
-    __slots__ = ("header", "tcp_in_task", "tcp_twist", "gripper_width_m")
+    __slots__ = ("header", "tcp_in_task", "tcp_twist", "gripper_width_m", "following_policy_id")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     TCP_IN_TASK_FIELD_NUMBER: _ClassVar[int]
     TCP_TWIST_FIELD_NUMBER: _ClassVar[int]
     GRIPPER_WIDTH_M_FIELD_NUMBER: _ClassVar[int]
+    FOLLOWING_POLICY_ID_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     tcp_in_task: _geometry_pb2.Pose
     tcp_twist: _geometry_pb2.Twist
     gripper_width_m: float
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., tcp_in_task: _Optional[_Union[_geometry_pb2.Pose, _Mapping]] = ..., tcp_twist: _Optional[_Union[_geometry_pb2.Twist, _Mapping]] = ..., gripper_width_m: _Optional[float] = ...) -> None: ...
+    following_policy_id: str
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., tcp_in_task: _Optional[_Union[_geometry_pb2.Pose, _Mapping]] = ..., tcp_twist: _Optional[_Union[_geometry_pb2.Twist, _Mapping]] = ..., gripper_width_m: _Optional[float] = ..., following_policy_id: _Optional[str] = ...) -> None: ...
 
 class EEWaypoint(_message.Message):
     __slots__ = ("time_ns", "tcp_in_task", "gripper_width_m")
