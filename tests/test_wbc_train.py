@@ -53,9 +53,34 @@ def test_pose_latency_reads_the_tcp_two_physics_steps_back(env):
     env.step(torch.full((2, 18), 0.5))  # move, so that the TCP pose differs from substep to substep
     now = env.site_xpos[:, env.tcp_site]
     assert env.tcp_pos_hist[-1] == pytest.approx(now)  # the record's newest slot is the current pose
-    assert env._pose_lag == 2  # 10 ms at 5 ms physics
+    assert (env.pose_lag == 2).all()  # 10 ms at 5 ms physics
     # What the observation uses: two physics steps older than now.
     assert (env.tcp_pos_hist[-3] - now).norm(dim=-1).max() > 0
+
+
+def test_randomised_pose_latency_per_episode_reads_each_envs_own_slot(toss_file):
+    from umi_traj.trajset import TrajectorySet
+
+    cfg = env_config(num_envs=6, seed=0)
+    cfg.randomisation.pose_latency_range_s = (0.0, 0.06)
+    env = WbcEnv(cfg, TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+    # 60 ms = 12 physics steps: three policy steps of record behind the newest one.
+    assert env.tcp_pos_hist.shape[0] == 16
+    assert ((env.pose_lag >= 0) & (env.pose_lag <= 12)).all() and len(set(env.pose_lag.tolist())) > 1
+    for _ in range(4):  # fill the record with motion
+        env.step(torch.full((6, 18), 0.5))
+    critic = env._compute_obs()["critic"]  # noise-free: the clean actor terms, then the privileged ones
+    # The same observation with each env's delayed pose moved into the newest slot and no lag.
+    lag = env.pose_lag.clone()
+    rows = torch.arange(6)
+    env.tcp_pos_hist[-1] = env.tcp_pos_hist[15 - lag, rows].clone()
+    env.tcp_rot_hist[-1] = env.tcp_rot_hist[15 - lag, rows].clone()
+    env.pose_lag.zero_()
+    assert env._compute_obs()["critic"] == pytest.approx(critic, abs=1e-6)
+    with pytest.raises(ValueError, match="pose_latency_range_s"):
+        bad = env_config(num_envs=1)
+        bad.randomisation.pose_latency_range_s = (0.05, 0.01)
+        WbcEnv(bad, TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
 
 
 def test_control_latency_lags_follow_the_configuration():

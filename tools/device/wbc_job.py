@@ -107,6 +107,8 @@ def train_and_eval(
         resume=resume,
         entropy_coef=ARGS.entropy_coef,
         init_std=ARGS.init_std,
+        pose_latency_range_s=(None if ARGS.pose_latency_ms is None
+                              else tuple(float(v) / 1000.0 for v in ARGS.pose_latency_ms.split(","))),
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -192,6 +194,7 @@ if __name__ == "__main__":
         q.add_argument("--traj-count", type=int, default=1000)
         q.add_argument("--entropy-coef", type=float, help="PPO entropy bonus (default: the facts' 0.01)")
         q.add_argument("--init-std", type=float, help="starting action noise std (default: the facts' 1.0)")
+        q.add_argument("--pose-latency-ms", help="LO,HI: pose latency per episode in training (default: fixed 10)")
     args = ARGS = p.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)

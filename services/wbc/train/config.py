@@ -72,6 +72,9 @@ class Randomisation:
     init_xy_m: float = 0.1
     init_yaw_rad: float = 0.05
     init_joint_range_frac: float = 0.05
+    # Pose latency per episode, uniform in this range (s), instead of EnvConfig.pose_latency_s; None = fixed (the
+    # facts' 10 ms). A controller trained on exactly 10 ms fell at +50 ms on the bus (docs/wbc_service.md).
+    pose_latency_range_s: tuple[float, float] | None = None
 
 
 @dataclass

@@ -6,7 +6,8 @@ are captured once into a CUDA graph on a GPU. On a CPU the same launches run dir
 
 Timing (facts/wbc-training.md): physics 5 ms, decimation 4 -> 50 Hz; the action issued at policy step t acts
 after control_latency_s (a buffer of past actions, chosen per physics substep); the observation sees the TCP pose
-pose_latency_s old (a record of TCP poses at physics resolution); preview targets are not delayed.
+pose_latency_s old (a record of TCP poses at physics resolution), or, with randomisation.pose_latency_range_s, a
+latency drawn per episode; preview targets are not delayed.
 """
 
 from __future__ import annotations
@@ -123,12 +124,23 @@ class WbcEnv(VecEnv):
         self._wp_dq_target = wp.from_torch(torch.zeros(n, nj, **f32))  # velocity targets: always 0 in training
         self._wp_limit = wp.from_torch(torch.tensor(self.spec.torque_limit_nm, **f32))
 
-        # --- TCP pose record (pose latency): 2 x decimation slots, the newest decimation written per step ----
-        self._pose_lag = round(cfg.pose_latency_s / self.physics_dt_s)
-        if self._pose_lag > cfg.decimation:
-            raise ValueError("pose_latency_s longer than one policy step is not supported")
-        self.tcp_pos_hist = torch.zeros(2 * cfg.decimation, n, 3, **f32)
-        self.tcp_rot_hist = torch.zeros(2 * cfg.decimation, n, 3, 3, **f32)
+        # --- TCP pose record (pose latency): (H + 1) x decimation slots at physics resolution, the newest
+        # decimation written by the physics of each step; H policy steps of history cover the longest latency.
+        lat = cfg.randomisation.pose_latency_range_s
+        if lat is not None and not 0.0 <= lat[0] <= lat[1]:
+            raise ValueError(f"randomisation.pose_latency_range_s {lat}: give (low, high) with 0 <= low <= high")
+        if cfg.pose_latency_s < 0.0:
+            raise ValueError(f"pose_latency_s {cfg.pose_latency_s}: a latency cannot be negative")
+        self._pose_lag_range = ((round(lat[0] / self.physics_dt_s), round(lat[1] / self.physics_dt_s))
+                                if lat is not None else None)
+        fixed_lag = round(cfg.pose_latency_s / self.physics_dt_s)
+        max_lag = self._pose_lag_range[1] if self._pose_lag_range else fixed_lag
+        history = max(1, -(-max_lag // cfg.decimation))
+        self._hist_new = history * cfg.decimation  # first slot the physics writes
+        self.pose_lag = torch.full((n,), fixed_lag, dtype=torch.long, device=self.device)  # physics steps
+        self._env_ids = torch.arange(n, device=self.device)
+        self.tcp_pos_hist = torch.zeros(self._hist_new + cfg.decimation, n, 3, **f32)
+        self.tcp_rot_hist = torch.zeros(self._hist_new + cfg.decimation, n, 3, 3, **f32)
         self._wp_pos_hist, self._wp_rot_hist = wp.from_torch(self.tcp_pos_hist), wp.from_torch(self.tcp_rot_hist)
         self._graph = None
         self._fwd_graph, self._fwd_compiled = None, False
@@ -181,7 +193,7 @@ class WbcEnv(VecEnv):
             wp.copy(self._sensordata_step2, self.d.sensordata)
             mjw.step1(self.m, self.d)
             wp.launch(_record_tcp_kernel, dim=self.num_envs,
-                      inputs=[self.d.site_xpos, self.d.site_xmat, self.tcp_site, dec + s],
+                      inputs=[self.d.site_xpos, self.d.site_xmat, self.tcp_site, self._hist_new + s],
                       outputs=[self._wp_pos_hist, self._wp_rot_hist])
 
     def _physics(self) -> None:
@@ -236,12 +248,10 @@ class WbcEnv(VecEnv):
         return self._obs
 
     def _compute_obs(self) -> TensorDict:
-        dec = self.cfg.decimation
-        now = 2 * dec - 1
-        delayed = now - self._pose_lag
+        delayed = self.tcp_pos_hist.shape[0] - 1 - self.pose_lag  # per env: the slot pose_lag physics steps ago
         base_quat = self.qpos[:, 3:7]
         base = se3(quat_to_mat(base_quat), self.qpos[:, 0:3])
-        tcp_delayed = se3(self.tcp_rot_hist[delayed], self.tcp_pos_hist[delayed])
+        tcp_delayed = se3(self.tcp_rot_hist[delayed, self._env_ids], self.tcp_pos_hist[delayed, self._env_ids])
         targets = self._targets_in_task(self._episode_time_s().unsqueeze(-1) + self.target_times)
         args = (self.layout, self.qpos[:, 7:], self.qvel[:, 6:], base_quat, self.qvel[:, 3:6], tcp_delayed, base,
                 targets, self.action, self.default_q)
@@ -275,8 +285,8 @@ class WbcEnv(VecEnv):
         self.action_hist[0] = self.action
         for s, lag in enumerate(self._lags):
             self.sub_targets[s] = self.default_q + self.spec.action_scale * self.action_hist[lag]
-        self.tcp_pos_hist[: cfg.decimation] = self.tcp_pos_hist[cfg.decimation:].clone()
-        self.tcp_rot_hist[: cfg.decimation] = self.tcp_rot_hist[cfg.decimation:].clone()
+        self.tcp_pos_hist[: self._hist_new] = self.tcp_pos_hist[cfg.decimation:].clone()
+        self.tcp_rot_hist[: self._hist_new] = self.tcp_rot_hist[cfg.decimation:].clone()
         self.dq_prev.copy_(self.qvel[:, 6:])
 
     def _after_physics(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
@@ -406,6 +416,10 @@ class WbcEnv(VecEnv):
                                                   self.dof_damping[:, 6:])
             self.dof_frictionloss[:, 6:] = torch.where(m1, self._uniform((n, nj), *dr.joint_friction),
                                                        self.dof_frictionloss[:, 6:])
+            if self._pose_lag_range is not None:
+                lo, hi = self._pose_lag_range
+                lag = torch.randint(lo, hi + 1, (n,), generator=self._gen, device=self.device)
+                self.pose_lag.copy_(torch.where(mask, lag, self.pose_lag))
         else:
             self.kp_ratio.masked_fill_(m1, 1.0)
             self.kd_ratio.masked_fill_(m1, 1.0)

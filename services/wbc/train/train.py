@@ -39,9 +39,10 @@ def _runner_class():
 
 
 def make_env(trajectories: str | Path, variant: Variant, num_envs: int, device: str, seed: int = 0,
-             **env_overrides) -> WbcEnv:
+             pose_latency_range_s: tuple[float, float] | None = None, **env_overrides) -> WbcEnv:
     packed = TrajectorySet.load(trajectories).pack_torch(device)
     cfg = env_config(variant, num_envs=num_envs, seed=seed, **env_overrides)
+    cfg.randomisation.pose_latency_range_s = pose_latency_range_s
     return WbcEnv(cfg, packed, device=device)
 
 
@@ -112,18 +113,21 @@ def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
 def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "ours", iterations: int = 1500,
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
-          progress=None, entropy_coef: float | None = None, init_std: float | None = None) -> dict:
+          progress=None, entropy_coef: float | None = None, init_std: float | None = None,
+          pose_latency_range_s: tuple[float, float] | None = None) -> dict:
     """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
     (umi_wbc.train.dist): its device, seed and share of `num_envs` follow from its rank; rank 0 writes.
-    entropy_coef / init_std: None keeps ppo_config's (the facts') values; config.json records what ran."""
+    entropy_coef / init_std: None keeps ppo_config's (the facts') values; config.json records what ran.
+    pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms)."""
     rank = dist.current()
     device = dist.rank_device(device, rank)
     dist.init(device, rank)
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
-    env = make_env(trajectories, variant, local_envs, device, seed + rank.rank)
+    env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
+                   pose_latency_range_s=pose_latency_range_s)
     knobs = {k: v for k, v in (("entropy_coef", entropy_coef), ("init_std", init_std)) if v is not None}
     train_cfg = ppo_config(num_steps_per_env=num_steps_per_env, max_iterations=iterations, fast=fast, **knobs)
     if rank.main:

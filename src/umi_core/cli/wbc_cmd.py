@@ -37,11 +37,23 @@ def train(
                                                                       "0.01)")] = None,
     init_std: Annotated[float | None, typer.Option(min=1e-3, help="starting action noise std (default: the "
                                                                   "facts' 1.0)")] = None,
+    pose_latency_ms: Annotated[str | None, typer.Option(help="LO,HI: each episode's pose latency drawn from "
+                                                             "this range, ms (default: the facts' fixed 10)")]
+    = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
     if variant not in VARIANTS:
         fail(f"unknown variant {variant!r}: use one of {', '.join(VARIANTS)}")
+    pose_latency_range_s = None
+    if pose_latency_ms is not None:
+        try:
+            lo, hi = (float(v) for v in pose_latency_ms.split(","))
+        except ValueError:
+            lo = hi = -1.0
+        if not 0.0 <= lo <= hi <= 500.0:
+            fail(f"--pose-latency-ms {pose_latency_ms!r}: give LO,HI in ms with 0 <= LO <= HI <= 500, e.g. 0,60")
+        pose_latency_range_s = (lo / 1000.0, hi / 1000.0)
     try:
         from umi_wbc.train import dist
         from umi_wbc.train.train import train as run_train
@@ -77,7 +89,8 @@ def train(
             result = run_train(trajectories, out, variant=variant, iterations=iterations, num_envs=envs,
                                device=device, seed=seed, resume=resume, num_steps_per_env=steps_per_env,
                                max_wall_s=None if minutes is None else minutes * 60.0,
-                               progress=progress, entropy_coef=entropy_coef, init_std=init_std)
+                               progress=progress, entropy_coef=entropy_coef, init_std=init_std,
+                               pose_latency_range_s=pose_latency_range_s)
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if not rank.main:
