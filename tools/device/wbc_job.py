@@ -69,13 +69,20 @@ def pack_run(run: Path, name: str) -> None:
                 tar.add(p, arcname=f"{name}/{p.relative_to(run)}")
 
 
-def env_bench(envs: int) -> dict:
-    out = subprocess.run(
-        [sys.executable, "-m", "umi_wbc.train.bench", "--envs", str(envs), "--seconds", "5"],
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+def env_bench(envs: int, timeout_s: float) -> dict:
+    """The env-vs-bare bench in its own process; a bench that does not finish in timeout_s (on a fresh machine it
+    compiles Warp's kernels first: 2026-12-14 it had not finished in 240 s) is reported and the job goes on."""
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "umi_wbc.train.bench", "--envs", str(envs), "--seconds", "5"],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+    except subprocess.TimeoutExpired as exc:
+        phases = exc.stderr.decode() if isinstance(exc.stderr, bytes) else (exc.stderr or "")
+        log(f"env bench: not done in {timeout_s:.0f} s; where it stood:\n{phases[-2000:]}")
+        return {"error": f"not done in {timeout_s:.0f} s", "stderr_tail": phases[-1000:]}
     if out.returncode != 0:
         log(f"env bench failed: {out.stderr[-2000:]}")
         return {"error": out.stderr[-500:]}
@@ -130,7 +137,8 @@ def main(args) -> None:
     toss_eval = trajectories("toss", args.episodes, 1)
     results: dict = {"gpu": gpu}
     if args.bench:
-        results["env_bench"] = env_bench(args.envs)
+        # At most a third of the budget: training is what the budget is for.
+        results["env_bench"] = env_bench(args.envs, timeout_s=min(240.0, args.budget_s / 3))
         log(f"env bench: {json.dumps(results['env_bench'])}")
         (OUT / "env_bench.json").write_text(json.dumps(results["env_bench"], indent=1))
     run = WORK / "ours"
@@ -150,7 +158,7 @@ def ablate(args) -> None:
     random_train = trajectories("random", max(1, args.traj_count // 3), 0)
     rows = {}
     if args.bench:
-        rows["env_bench"] = env_bench(args.envs)
+        rows["env_bench"] = env_bench(args.envs, timeout_s=240.0)
         log(f"env bench: {json.dumps(rows['env_bench'])}")
     if args.ours_run:
         # "ours" at the same budget: the main run's checkpoint after the same number of iterations.
