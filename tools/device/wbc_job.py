@@ -114,8 +114,7 @@ def train_and_eval(
         resume=resume,
         entropy_coef=ARGS.entropy_coef,
         init_std=ARGS.init_std,
-        pose_latency_range_s=(None if ARGS.pose_latency_ms is None
-                              else tuple(float(v) / 1000.0 for v in ARGS.pose_latency_ms.split(","))),
+        pose_latency_range_s=ARGS.pose_latency_range_s,
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -204,6 +203,14 @@ if __name__ == "__main__":
         q.add_argument("--init-std", type=float, help="starting action noise std (default: the facts' 1.0)")
         q.add_argument("--pose-latency-ms", help="LO,HI: pose latency per episode in training (default: fixed 10)")
     args = ARGS = p.parse_args()
+    # Checked before anything runs: a bad range found at training time would have spent the bench and the data.
+    from umi_wbc.train.config import pose_latency_range_from_ms
+
+    try:
+        args.pose_latency_range_s = None if args.pose_latency_ms is None else pose_latency_range_from_ms(
+            args.pose_latency_ms)
+    except ValueError as exc:
+        p.error(str(exc))
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")

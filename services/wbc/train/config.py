@@ -77,6 +77,18 @@ class Randomisation:
     pose_latency_range_s: tuple[float, float] | None = None
 
 
+def pose_latency_range_from_ms(text: str) -> tuple[float, float]:
+    """"LO,HI" in ms (the `--pose-latency-ms` of `umi wbc train` and tools/device/wbc_job.py) -> (low, high) in s
+    for Randomisation.pose_latency_range_s; ValueError with one sentence saying what to give."""
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        lo = hi = -1.0
+    if not 0.0 <= lo <= hi <= 500.0:
+        raise ValueError(f"--pose-latency-ms {text!r}: give LO,HI in ms with 0 <= LO <= HI <= 500, e.g. 0,60")
+    return lo / 1000.0, hi / 1000.0
+
+
 @dataclass
 class EnvConfig:
     num_envs: int = 4096

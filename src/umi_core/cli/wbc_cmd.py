@@ -45,20 +45,16 @@ def train(
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
     if variant not in VARIANTS:
         fail(f"unknown variant {variant!r}: use one of {', '.join(VARIANTS)}")
-    pose_latency_range_s = None
-    if pose_latency_ms is not None:
-        try:
-            lo, hi = (float(v) for v in pose_latency_ms.split(","))
-        except ValueError:
-            lo = hi = -1.0
-        if not 0.0 <= lo <= hi <= 500.0:
-            fail(f"--pose-latency-ms {pose_latency_ms!r}: give LO,HI in ms with 0 <= LO <= HI <= 500, e.g. 0,60")
-        pose_latency_range_s = (lo / 1000.0, hi / 1000.0)
     try:
         from umi_wbc.train import dist
+        from umi_wbc.train.config import pose_latency_range_from_ms
         from umi_wbc.train.train import train as run_train
     except ImportError as exc:
         fail(f"training needs the sim and train extras ({exc}): pip install -e '.[sim,train]'")
+    try:
+        pose_latency_range_s = None if pose_latency_ms is None else pose_latency_range_from_ms(pose_latency_ms)
+    except ValueError as exc:
+        fail(str(exc))
     rank = dist.current()
     if gpus > 1 and not rank.distributed:
         # This process starts the ranks; each runs this same command line, and under torchrun's environment
