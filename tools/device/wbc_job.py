@@ -1,6 +1,7 @@
 """One GPU-machine job of issue 4 (the machine lacks typer/pydantic, so the CLI's functions are called directly).
 
   python tools/device/wbc_job.py main   --budget-s 520   # env bench, train "ours" (time-boxed), eval 500 toss
+  python tools/device/wbc_job.py main --resume-from .dev/ours/ours.tgz --no-bench  # continue a returned run
   python tools/device/wbc_job.py ablate --iterations N --variants ours,no_preview,...  # equal-budget Table 1
 
 Everything a job makes lands in $OUT: one tar per run (the exported controller, metrics.jsonl, the last
@@ -142,7 +143,12 @@ def main(args) -> None:
         (OUT / "env_bench.json").write_text(json.dumps(results["env_bench"], indent=1))
     run = WORK / "ours"
     resume = None
-    if args.resume:
+    if args.resume_from:
+        # A machine can be taken back mid-call: each call's ours.tgz, carried to a fresh machine, continues the run.
+        with tarfile.open(args.resume_from) as tar:
+            tar.extractall(WORK, filter="data")
+        log(f"unpacked {args.resume_from} into {run}")
+    if args.resume or args.resume_from:
         ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
         resume = ckpts[-1]
     left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
@@ -187,6 +193,7 @@ if __name__ == "__main__":
     m.add_argument("--reserve-s", type=float, default=60.0, help="kept for export, eval and packing")
     m.add_argument("--iterations", type=int, default=3000)
     m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/ours from its last checkpoint")
+    m.add_argument("--resume-from", help="an ours.tgz of an earlier call (carried from another machine): continue it")
     m.add_argument("--no-bench", dest="bench", action="store_false")
     a = sub.add_parser("ablate")
     a.add_argument("--iterations", type=int, required=True)

@@ -139,7 +139,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     log = _IterationLog(runner, out_dir / "metrics.jsonl" if rank.main else None, iterations, progress, rank)
     _save_curriculum_with_checkpoints(runner, env)
     if resume is not None:
-        infos = runner.load(str(resume))
+        infos = runner.load(str(resume), map_location=device)  # a run may continue on another device
         runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
         if infos and "curriculum" in infos:
             env.set_curriculum_state(infos["curriculum"])
