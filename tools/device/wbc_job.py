@@ -3,6 +3,8 @@
   python tools/device/wbc_job.py main   --budget-s 520   # env bench, train "ours" (time-boxed), eval 500 toss
   python tools/device/wbc_job.py main --resume-from .dev/ours/ours.tgz --no-bench  # continue a returned run
   python tools/device/wbc_job.py ablate --iterations N --variants ours,no_preview,...  # equal-budget Table 1
+  python tools/device/wbc_job.py data; for v in ours no_preview body_frame random_traj deepwbc; do
+      python tools/device/wbc_job.py ablate --no-bench --iterations N --variants $v & done; wait  # side by side
 
 Everything a job makes lands in $OUT: one tar per run (the exported controller, metrics.jsonl, the last
 checkpoint, TensorBoard events), the JSON results and the log. The equivalent CLI lines, for a machine with the
@@ -157,10 +159,14 @@ def main(args) -> None:
     (OUT / "main.json").write_text(json.dumps(results, indent=1))
 
 
+def data(args) -> tuple[Path, Path, Path]:
+    """The trajectory files every job reads; written once, before variants train side by side."""
+    return (trajectories("toss", args.traj_count, 0), trajectories("toss", args.episodes, 1),
+            trajectories("random", max(1, args.traj_count // 3), 0))
+
+
 def ablate(args) -> None:
-    toss_train = trajectories("toss", args.traj_count, 0)
-    toss_eval = trajectories("toss", args.episodes, 1)
-    random_train = trajectories("random", max(1, args.traj_count // 3), 0)
+    toss_train, toss_eval, random_train = data(args)
     rows = {}
     if args.bench:
         rows["env_bench"] = env_bench(args.envs, timeout_s=240.0)
@@ -180,7 +186,11 @@ def ablate(args) -> None:
             continue  # taken from the main run above
         train_traj = random_train if variant in ("random_traj", "deepwbc") else toss_train
         run = WORK / f"abl_{variant}"
-        rows[variant] = train_and_eval(variant, train_traj, toss_eval, run, args.iterations, None, args.episodes)
+        rows[variant] = train_and_eval(variant, train_traj, toss_eval, run, args.iterations, args.max_wall_s,
+                                       args.episodes)
+        # One file per variant as well: variants may train in processes side by side (one GPU is far from busy
+        # with one: the env and PPO are launch-bound), each writing its own.
+        (OUT / f"ablation_{variant}.json").write_text(json.dumps(rows[variant], indent=1))
         (OUT / "ablation.json").write_text(json.dumps(rows, indent=1))
         pack_run(run, f"abl_{variant}")
 
@@ -199,8 +209,10 @@ if __name__ == "__main__":
     a.add_argument("--iterations", type=int, required=True)
     a.add_argument("--variants", default="ours,no_preview,body_frame,random_traj,deepwbc")
     a.add_argument("--ours-run", help="take the ours row from this run's checkpoint at --iterations")
+    a.add_argument("--max-wall-s", type=float, help="a guard on each variant's training time (iterations first)")
     a.add_argument("--no-bench", dest="bench", action="store_false")
-    for q in (m, a):
+    d = sub.add_parser("data", help="write the trajectory files only (before variants start side by side)")
+    for q in (m, a, d):
         q.add_argument("--envs", type=int, default=4096)
         q.add_argument("--device", default="cuda:0")
         q.add_argument("--episodes", type=int, default=500)
@@ -221,6 +233,7 @@ if __name__ == "__main__":
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")
-    main(args) if args.job == "main" else ablate(args)
-    save_warp_cache()
+    {"main": main, "ablate": ablate, "data": data}[args.job](args)
+    if args.job == "main":  # (variants side by side would write one file at once)
+        save_warp_cache()
     log("done")
