@@ -5,6 +5,8 @@
   python tools/device/wbc_job.py ablate --iterations N --variants ours,no_preview,...  # equal-budget Table 1
   python tools/device/wbc_job.py data; for v in ours no_preview body_frame random_traj deepwbc; do
       python tools/device/wbc_job.py ablate --no-bench --iterations N --variants $v & done; wait  # side by side
+  (then `cd $OUT && tar czf logs.tgz *.txt *.json && rm *.txt *.json`: a call returns at most 8 files)
+  python tools/device/wbc_job.py ablate --resume-from .dev/abl/abl_body_frame.tgz --variants body_frame ...
 
 Everything a job makes lands in $OUT: one tar per run (the exported controller, metrics.jsonl, the last
 checkpoint, TensorBoard events), the JSON results and the log. The equivalent CLI lines, for a machine with the
@@ -70,6 +72,24 @@ def pack_run(run: Path, name: str) -> None:
         for p in sorted(run.rglob("*")):
             if p.is_file() and (not p.name.startswith("model_") or p == keep_ckpt):
                 tar.add(p, arcname=f"{name}/{p.relative_to(run)}")
+
+
+def last_checkpoint(run: Path) -> Path:
+    ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    if not ckpts:
+        sys.exit(f"{run} holds no checkpoint (model_N.pt) to continue from")
+    return ckpts[-1]
+
+
+def unpack_run(tgz: str, run: Path) -> None:
+    """A machine can be taken back mid-call: a run's tgz from an earlier call (pack_run), carried to a fresh
+    machine, continues there."""
+    with tarfile.open(tgz) as tar:
+        names = {m.name.split("/", 1)[0] for m in tar.getmembers()}
+        if names != {run.name}:
+            sys.exit(f"{tgz} holds {sorted(names)}, not the run {run.name!r}")
+        tar.extractall(WORK, filter="data")
+    log(f"unpacked {tgz} into {run}")
 
 
 def env_bench(envs: int, timeout_s: float) -> dict:
@@ -144,15 +164,9 @@ def main(args) -> None:
         log(f"env bench: {json.dumps(results['env_bench'])}")
         (OUT / "env_bench.json").write_text(json.dumps(results["env_bench"], indent=1))
     run = WORK / "ours"
-    resume = None
     if args.resume_from:
-        # A machine can be taken back mid-call: each call's ours.tgz, carried to a fresh machine, continues the run.
-        with tarfile.open(args.resume_from) as tar:
-            tar.extractall(WORK, filter="data")
-        log(f"unpacked {args.resume_from} into {run}")
-    if args.resume or args.resume_from:
-        ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
-        resume = ckpts[-1]
+        unpack_run(args.resume_from, run)
+    resume = last_checkpoint(run) if args.resume or args.resume_from else None
     left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
     results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
     pack_run(run, "ours")
@@ -186,8 +200,12 @@ def ablate(args) -> None:
             continue  # taken from the main run above
         train_traj = random_train if variant in ("random_traj", "deepwbc") else toss_train
         run = WORK / f"abl_{variant}"
+        resume = None
+        if args.resume_from:
+            unpack_run(args.resume_from, run)
+            resume = last_checkpoint(run)
         rows[variant] = train_and_eval(variant, train_traj, toss_eval, run, args.iterations, args.max_wall_s,
-                                       args.episodes)
+                                       args.episodes, resume)
         # One file per variant as well: variants may train in processes side by side (one GPU is far from busy
         # with one: the env and PPO are launch-bound), each writing its own.
         (OUT / f"ablation_{variant}.json").write_text(json.dumps(rows[variant], indent=1))
@@ -209,6 +227,7 @@ if __name__ == "__main__":
     a.add_argument("--iterations", type=int, required=True)
     a.add_argument("--variants", default="ours,no_preview,body_frame,random_traj,deepwbc")
     a.add_argument("--ours-run", help="take the ours row from this run's checkpoint at --iterations")
+    a.add_argument("--resume-from", help="abl_VARIANT.tgz of an earlier call: continue it (one variant only)")
     a.add_argument("--max-wall-s", type=float, help="a guard on each variant's training time (iterations first)")
     a.add_argument("--no-bench", dest="bench", action="store_false")
     d = sub.add_parser("data", help="write the trajectory files only (before variants start side by side)")
@@ -230,6 +249,8 @@ if __name__ == "__main__":
             args.pose_latency_ms)
     except ValueError as exc:
         p.error(str(exc))
+    if args.job == "ablate" and args.resume_from and "," in args.variants:
+        p.error("--resume-from continues one variant's run: give one --variants name")
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")
