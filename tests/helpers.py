@@ -139,3 +139,8 @@ def wait_for(predicate, timeout_s: float, interval_s: float = 0.02, what: str = 
 def umi_cli(*args: str, env: dict[str, str] | None = None, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", "from umi_core.cli import main; main()", *args],
                           capture_output=True, text=True, env=env or child_env(), timeout=timeout_s)
+
+
+def accepted_trajectories(wbc_metrics: dict) -> float:
+    """Trajectories the WBC took (its status counts all it received and those it rejected)."""
+    return wbc_metrics.get("trajectories", 0.0) - wbc_metrics.get("rejected_trajectories", 0.0)

@@ -15,7 +15,7 @@ import sys
 import time
 
 import pytest
-from helpers import umi_cli, wait_for
+from helpers import accepted_trajectories, umi_cli, wait_for
 from test_policy_train import bounded_reach_checkpoint
 from test_wbc_service import line_set
 
@@ -68,11 +68,9 @@ def test_swap_refuse_and_fail_over_while_tracking(stack):
     out, sel = cli(s, "use", "d", "--json")
     assert out.returncode == 0 and sel["selected"] == "d" and sel["previous"] == "a"
     wait_for(lambda: ee.latest.following_policy_id == "d", 2.0, what="ee/state: following d")
-    def accepted(m: dict) -> float:
-        return m.get("trajectories", 0.0) - m.get("rejected_trajectories", 0.0)
-
     before = s.metrics()
-    wait_for(lambda: accepted(s.metrics()) >= accepted(before) + 3, 10.0, what="d's chunks (5 Hz) followed")
+    wait_for(lambda: accepted_trajectories(s.metrics()) >= accepted_trajectories(before) + 3, 10.0,
+             what="d's chunks (5 Hz) followed")
     out, sel = cli(s, "use", "a", "--json")
     assert out.returncode == 0 and sel["selected"] == "a"
     # (A stale joint state on a loaded machine may send the WBC to STAND for a moment; the next chunk resumes.)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from helpers import accepted_trajectories
 
 from umi_core import launcher
 from umi_traj.generators import generate
@@ -179,9 +180,6 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffus
                              text=True, timeout=60)
         assert out.returncode == 0, out.stderr
 
-    def accepted(m: dict) -> float:
-        return m.get("trajectories", 0.0) - m.get("rejected_trajectories", 0.0)
-
     # (event, seconds after the one before it, what to do): the toss's fast phase is 3-5 s into tracking, its
     # target holds still from ~5.5 s; the swaps to and from d fall in that still part.
     steps = [("b_at", 4.0, lambda: use("b")), ("a_at", 3.0, lambda: use("a")), ("d_at", 1.0, lambda: use("d")),
@@ -198,7 +196,7 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffus
             if t_s > since + after_s and (done or m.get("mode") == TRACK):
                 act()
                 state[name] = t_s
-                state[f"accepted_{name}"] = accepted(m)
+                state[f"accepted_{name}"] = accepted_trajectories(m)
         return "killed_at" in state and t_s > state["killed_at"] + 4.0 or t_s > 30.0
 
     ep = run_episode(compose, tmp_path / "rec", timeout_s=60.0, during=during,

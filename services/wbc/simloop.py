@@ -250,10 +250,8 @@ class _Watch:
 
 
 def _crashed(name: str) -> list[str]:
-    state = launcher.read_state(name)
-    if state is None or not launcher.pid_alive(state["supervisor_pid"]):
-        return ["supervisor"]
-    return [c["name"] for c in state["children"] if c["restarts"] or c["status"] != "running"]
+    exited = launcher.exited_children(name)
+    return ["supervisor"] if exited is None else [c["name"] for c in exited]
 
 
 def _router_endpoints(comp: Compose) -> list[str]:

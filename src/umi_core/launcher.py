@@ -130,6 +130,15 @@ def read_state(name: str) -> dict[str, Any] | None:
         return None
 
 
+def exited_children(name: str) -> list[dict[str, Any]] | None:
+    """The children of composition ``name`` its supervisor saw exit (restarted or not), from its state file;
+    None when the supervisor itself is gone."""
+    state = read_state(name)
+    if state is None or not pid_alive(state["supervisor_pid"]):
+        return None
+    return [c for c in state["children"] if c["restarts"] or c["status"] != "running"]
+
+
 def running_compositions() -> list[dict[str, Any]]:
     """State of every composition with a state file in this state dir (live supervisor or not)."""
     root = state_dir()

@@ -201,15 +201,11 @@ def _recordings(comp: Compose, rows: list[dict[str, Any]], since_s: float) -> li
 
 
 def _crashed(comp: Compose) -> list[str]:
-    """Children the supervisor saw exit (restarted or not), from its state file; or the supervisor itself."""
-    state = launcher.read_state(comp.name)
-    if state is None or not launcher.pid_alive(state["supervisor_pid"]):
+    """Children the supervisor saw exit (restarted or not), with how; or the supervisor itself."""
+    exited = launcher.exited_children(comp.name)
+    if exited is None:
         return ["supervisor"]
-    return [
-        f"{c['name']} ({c['status']}, {c['restarts']} restarts)"
-        for c in state["children"]
-        if c["restarts"] or c["status"] != "running"
-    ]
+    return [f"{c['name']} ({c['status']}, {c['restarts']} restarts)" for c in exited]
 
 
 @app.command()
