@@ -10,8 +10,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from umi_wbc.obs import PAPER_TARGET_TIMES_S
-
-Variant = Literal["ours", "no_preview", "body_frame", "random_traj", "deepwbc"]
+from umi_wbc.train.variants import Variant
 
 
 @dataclass

@@ -17,8 +17,9 @@ import torch
 from umi_traj.trajset import TrajectorySet
 from umi_wbc.controller import controller_metadata
 from umi_wbc.train import dist
-from umi_wbc.train.config import Variant, env_config, ppo_config
+from umi_wbc.train.config import env_config, ppo_config
 from umi_wbc.train.env import WbcEnv
+from umi_wbc.train.variants import Variant
 
 
 def _runner_class():

@@ -11,11 +11,10 @@ import typer
 
 from umi_core.cli import app
 from umi_core.cli.common import JsonOpt, console, fail
+from umi_wbc.train.variants import VARIANTS
 
 wbc_app = typer.Typer(help="The whole-body controller: training and export.", no_args_is_help=True)
 app.add_typer(wbc_app, name="wbc")
-
-VARIANTS = ("ours", "no_preview", "body_frame", "random_traj", "deepwbc")
 
 
 @wbc_app.command()
@@ -149,3 +148,33 @@ def curves(
     except FileNotFoundError as exc:
         fail(str(exc))
     console.print(f"wrote {path}")
+
+
+@wbc_app.command()
+def table(
+    sources: Annotated[list[Path], typer.Argument(help="run directories (their eval_toss.json) or eval JSON files "
+                                                       "(one evaluation, or name -> evaluation as wbc_job writes)")],
+    as_markdown: Annotated[bool, typer.Option("--markdown", help="a Markdown table (for docs/)")] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Evaluations side by side, in the paper's Table 1 order: pos err, orn err, survival, power, iterations."""
+    from umi_wbc.train.table import TableError, markdown, read_rows
+
+    try:
+        rows = read_rows(sources)
+    except TableError as exc:
+        fail(str(exc))
+    if as_json:
+        print(json.dumps(rows))
+    elif as_markdown:
+        print(markdown(rows))
+    else:
+        from rich.table import Table
+
+        t = Table("variant", "pos err cm", "orn err deg", "survival %", "power W", "iterations", "episodes",
+                  "train EMA cm / deg")
+        for r in rows:
+            t.add_row(r["label"], f"{r['pos_err_cm']:.2f}", f"{r['orn_err_deg']:.2f}", f"{r['survival_pct']:.1f}",
+                      f"{r['power_w']:.0f}", str(r["iterations"] or ""), str(r["episodes"] or ""),
+                      r["train_ema_cm_deg"])
+        console.print(t)
