@@ -255,6 +255,7 @@ if __name__ == "__main__":
     OUT.mkdir(parents=True, exist_ok=True)
     log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")
     {"main": main, "ablate": ablate, "data": data}[args.job](args)
-    if args.job == "main":  # (variants side by side would write one file at once)
+    # Not from one-variant ablate processes: those run side by side and would write the one file at once.
+    if args.job == "main" or (args.job == "ablate" and "," in args.variants):
         save_warp_cache()
     log("done")
