@@ -144,3 +144,30 @@ def umi_cli(*args: str, env: dict[str, str] | None = None, timeout_s: float = 60
 def accepted_trajectories(wbc_metrics: dict) -> float:
     """Trajectories the WBC took (its status counts all it received and those it rejected)."""
     return wbc_metrics.get("trajectories", 0.0) - wbc_metrics.get("rejected_trajectories", 0.0)
+
+
+ONE_SERVICE_COMPOSE = """
+name: {service}test
+robot: {robot}
+network:
+  hosts:
+    local: {{mode: peer, listen: ["tcp/127.0.0.1:{port}"]}}
+services:
+  {service}:
+    host: local
+    run: {run}
+    restart: "no"
+    params: {params}
+"""
+
+
+def start_service(tmp_path: Path, service: str, run: str, robot: str, params: str,
+                  **popen) -> tuple[subprocess.Popen, int]:
+    """``python -m umi_core.run`` of a compose file holding one service (params: a YAML/JSON mapping) that
+    listens on a free loopback port; returns the process and the port a test bus connects to."""
+    port = free_port()
+    path = tmp_path / f"{service}-{port}.yaml"
+    path.write_text(ONE_SERVICE_COMPOSE.format(service=service, robot=robot, port=port, run=run, params=params))
+    proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), service], cwd=REPO_ROOT,
+                            env=child_env(), text=True, **popen)
+    return proc, port

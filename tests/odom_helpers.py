@@ -11,39 +11,20 @@ import sys
 from contextlib import contextmanager
 
 import numpy as np
-from helpers import REPO_ROOT, child_env, free_port, wait_for
+from helpers import start_service, wait_for
 
 from umi_core import msgs
 from umi_core.bus import Bus, zenoh_config
 from umi_core.launcher import terminate_child
 from umi_odom.geometry import rpy_to_matrix, transform
 
-COMPOSE = """
-name: odomtest
-robot: {robot}
-network:
-  hosts:
-    local:
-      mode: peer
-      listen: [tcp/127.0.0.1:{port}]
-services:
-  odom:
-    host: local
-    run: umi_odom.service:OdomService
-    restart: "no"
-    params: {params}
-"""
-
 
 @contextmanager
 def odom_process(tmp_path, robot: str, params: dict):
     """Start ``python -m umi_core.run <compose> odom``; once its first RUNNING status arrived (its source is up and
     our bus is linked to it) yield (process, bus, statuses received so far and later); stop it cleanly."""
-    port = free_port()
-    path = tmp_path / "odom.yaml"
-    path.write_text(COMPOSE.format(robot=robot, port=port, params=json.dumps(params)))
-    proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "odom"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=child_env(), cwd=REPO_ROOT)
+    proc, port = start_service(tmp_path, "odom", "umi_odom.service:OdomService", robot, json.dumps(params),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         with Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot=robot) as bus:
             statuses: list[msgs.ServiceStatus] = []

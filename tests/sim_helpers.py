@@ -3,37 +3,20 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 
-from helpers import REPO_ROOT, child_env, free_port, terminate, wait_for
+from helpers import start_service, terminate, wait_for
 
 from umi_core import msgs
 from umi_core.bus import Bus, QueryError, zenoh_config
-
-COMPOSE = """
-name: simtest
-robot: {robot}
-network:
-  hosts:
-    local: {{mode: peer, listen: ["tcp/127.0.0.1:{port}"]}}
-services:
-  sim:
-    host: local
-    run: umi_sim.service:SimService
-    params: {params}
-"""
 
 
 class Sim:
     """A simulator process and a bus to reach it."""
 
     def __init__(self, tmp_path, params: str, robot: str = "lock", source: str = "test"):
-        self.port = port = free_port()
-        path = tmp_path / f"sim-{port}.yaml"
-        path.write_text(COMPOSE.format(robot=robot, port=port, params=params))
-        self.proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), "sim"], cwd=REPO_ROOT,
-                                     env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.bus = Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot=robot, source=source)
+        self.proc, self.port = start_service(tmp_path, "sim", "umi_sim.service:SimService", robot, params,
+                                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        self.bus = Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{self.port}"]), robot=robot, source=source)
 
     def step(self, n: int, robot: str | None = None) -> msgs.SimClock:
         return self.bus.call("sim/step", msgs.SimStepRequest(steps=n), timeout_s=60.0,

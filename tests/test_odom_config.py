@@ -5,18 +5,20 @@ from __future__ import annotations
 import json
 import socket
 import subprocess
-import sys
 
 import pytest
-from helpers import REPO_ROOT, child_env, free_port
-from odom_helpers import COMPOSE
+from helpers import start_service
 
 
 def _run(tmp_path, params: dict) -> subprocess.CompletedProcess:
-    path = tmp_path / "odom.yaml"
-    path.write_text(COMPOSE.format(robot="c1", port=free_port(), params=json.dumps(params)))
-    return subprocess.run([sys.executable, "-m", "umi_core.run", str(path), "odom"], capture_output=True, text=True,
-                          env=child_env(), cwd=REPO_ROOT, timeout=60)
+    proc, _ = start_service(tmp_path, "odom", "umi_odom.service:OdomService", "c1", json.dumps(params),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        out, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 @pytest.mark.parametrize(("params", "expected"), [
