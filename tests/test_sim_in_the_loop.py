@@ -67,6 +67,28 @@ def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path
     assert s["pos_err_cm"] <= 1.5 * offline["pos_err_cm"], (s["pos_err_cm"], offline["pos_err_cm"])
 
 
+def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
+    # 75 ms on odom/pose (its own 10 ms zeroed, as the latency sweep does): without compensation the default
+    # controller fell in both episodes of the sweep (docs/wbc_service.md); with it, it tracks as at 0 ms.
+    wbc: dict = {}
+
+    def during(t_s: float, watch) -> None:
+        wbc.update(watch.metrics("wbc"))
+
+    ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=TRACK_S + 60.0, netem=["umi/*/odom/pose delay=75ms"],
+                     during=during, overrides=["policy.generate.kind=toss", f"policy.generate.duration_s={TRACK_S:g}",
+                                               "odom.sim.latency_s=0", "wbc.pose_compensation.enabled=true"])
+    s = ep.summary
+    assert s["tracking_started"] and s["policy_done"] and s["crashed"] == [], (s["events"], s["crashed"])
+    assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the toss"
+    assert s["tracked_s"] >= TRACK_S - 0.5
+    # Every step compensated (its poses are ~75 ms old, the controller's 10): none declined (the status is 1 Hz).
+    assert wbc["poses_compensated"] >= 0.8 * 50.0 * s["tracked_s"] and wbc["poses_not_compensated"] == 0, wbc
+    generate("toss", count=1, seed=0, duration_s=TRACK_S).save(tmp_path / "toss.npz")
+    offline = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / "toss.npz", episodes=2, episode_s=TRACK_S)
+    assert s["pos_err_cm"] <= 1.5 * offline["pos_err_cm"], (s["pos_err_cm"], offline["pos_err_cm"])
+
+
 def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_path):
     """The designed outcome is HOLD (the controller keeps the last target); on a loaded machine a joint-state gap
     over 50 ms may have sent the WBC to STAND (joint-space hold of its last targets) first, and with no new

@@ -45,6 +45,7 @@ from umi_core import msgs
 from umi_core.clock import now_ns
 from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
+from umi_odom.compensation import CompensationConfig, Compensator
 from umi_robots import load_spec
 from umi_traj.rotations import quat_angle
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, load_controller
@@ -82,6 +83,10 @@ class WbcService(Service):
             "joints/state", description="step on every state_decimation-th joint state (fresh state, as in "
             "training, where the policy acts right after a physics step), or on this process's own clock")
         state_decimation: int = Field(4, ge=1, description="joint states per control step (200 Hz / 50 Hz)")
+        pose_compensation: CompensationConfig = Field(
+            default_factory=CompensationConfig, description="forward-integrate odom/pose from its stamp to the "
+            "age the controller was trained with (its pose_latency_s), with the joint states' leg kinematics and "
+            "gyro (umi_odom.compensation): for odometry that arrives later than in training")
 
     cfg: Config
 
@@ -114,7 +119,8 @@ class WbcService(Service):
         self._hold_q: np.ndarray | None = None  # the last tracking targets: STAND after TRACK holds the TCP there
         self._stale_since_s: float | None = None
         self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
-                       "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0}
+                       "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0,
+                       "poses_compensated": 0, "poses_not_compensated": 0}
         self.last_pos_err_m = float("nan")
         # The WBC's part of the control path, per tracking step, the last 500 (10 s): the trigger's wake-up
         # (joint state handed over by Zenoh's thread -> this step begins), this step's work until the command
@@ -129,12 +135,16 @@ class WbcService(Service):
         self._sent_kp = self._sent_kd = None  # the gains last written into self._cmd (the arrays themselves)
         self._no_kp, self._damping_kd = np.zeros(n), np.asarray(self.spec.damping_kd, dtype=np.float64)
         self._ee = msgs.EEState()
+        # The pose the controller was trained on was this old; compensation brings a later one back to it.
+        self._trained_pose_age_ns = int(float(controller.metadata.get("pose_latency_s", 0.0)) * 1e9)
+        self.compensator = Compensator(self.spec, cfg.pose_compensation) if cfg.pose_compensation.enabled else None
+        self._states_seen = 0
         if cfg.trigger == "joints/state":
             self.trigger = threading.Event()
-            self._states_seen = 0
             self.state_sub = self.bus.subscriber("joints/state", self._on_state)
         else:
-            self.state_sub = self.bus.subscriber("joints/state")
+            self.state_sub = self.bus.subscriber(
+                "joints/state", None if self.compensator is None else self.compensator.on_joint_state)
         self._state_stamp_ns = 0  # commands are stamped with the joint state they answer (control-path latency)
         self.odom_sub = self.bus.subscriber("odom/pose")
         self.bus.subscriber("ee/trajectory", self._on_trajectory)
@@ -145,6 +155,8 @@ class WbcService(Service):
         if self._states_seen % self.cfg.state_decimation == 0:
             self._trigger_ns = time.perf_counter_ns()
             self.trigger.set()
+        if self.compensator is not None:  # after the trigger: the kinematics (~70 us) stay off the control path
+            self.compensator.on_joint_state(msg)
 
     def _on_trajectory(self, msg: msgs.EETrajectory) -> None:
         if not self.selector.accept(msg.policy_id):
@@ -200,7 +212,7 @@ class WbcService(Service):
             self._set_mode("STAND_UP", now_s, "joint states arrived")
         if self.mode in CONTROLLED and not (state_ok and odom_ok):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
-        base = self._base_in_task()
+        base = self._base_in_task(now)
         tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
         self._take_trajectory(tcp, now_s, odom_ok and state_ok)
         if self.mode == "TRACK" and (why := self.selector.lost()) is not None:
@@ -222,11 +234,22 @@ class WbcService(Service):
         if tcp is not None and state_ok:
             self._publish_ee(tcp, js.gripper_width_m)  # after the command: not on the control path
 
-    def _base_in_task(self) -> np.ndarray | None:
+    def _base_in_task(self, now: int) -> np.ndarray | None:
         od = self.odom_sub.latest
         if od is None:
             return None
         p, o = od.base_in_task.position_m, od.base_in_task.orientation
+        if self.compensator is not None:
+            host = od.header.host
+            stamp = od.header.stamp_ns - (0 if host == self.bus.host else self.bus.clock.offset_ns(host))
+            if now - stamp > self._trained_pose_age_ns:
+                predicted, _why = self.compensator.predict(stamp, (p.x, p.y, p.z), (o.w, o.x, o.y, o.z),
+                                                           now - self._trained_pose_age_ns)
+                if predicted is not None:
+                    self.counts["poses_compensated"] += 1
+                    pos, quat = predicted
+                    return se3_from_pose(*quat, *pos)
+                self.counts["poses_not_compensated"] += 1  # the reason is in the compensator's counts
         return se3_from_pose(o.w, o.x, o.y, o.z, p.x, p.y, p.z)
 
     def _take_trajectory(self, tcp, now_s: float, inputs_ok: bool) -> None:
@@ -356,6 +379,8 @@ class WbcService(Service):
             if lat.received and np.isfinite(lat.latency_p50_ms):
                 out["state_delivery_p50_us"] = lat.latency_p50_ms * 1e3
                 out["state_delivery_p99_us"] = lat.latency_p99_ms * 1e3
+        if self.compensator is not None:
+            out.update({k: float(v) for k, v in self.compensator.metrics().items()})
         sel = self.selector
         out.update(policy_losses=float(sel.losses), policy_failovers=float(sel.failovers),
                    policy_swaps=float(sel.swaps), live_policies=float(len(sel.live)))
