@@ -240,6 +240,8 @@ class WbcService(Service):
             return None
         p, o = od.base_in_task.position_m, od.base_in_task.orientation
         if self.compensator is not None:
+            # The joint states' stamps are compared with this one directly, as in the odometry service: the WBC
+            # runs on the robot's computer with the gateway (or beside the simulator), one clock.
             host = od.header.host
             stamp = od.header.stamp_ns - (0 if host == self.bus.host else self.bus.clock.offset_ns(host))
             if now - stamp > self._trained_pose_age_ns:
