@@ -15,6 +15,7 @@ graph, one thread, a tenth of TorchScript's interpreter overhead on batch-one te
 from __future__ import annotations
 
 import io
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -110,7 +111,11 @@ def _onnx_session(layout, policy: torch.jit.ScriptModule, default_q: torch.Tenso
         return onnx.load_from_string(buf.getvalue())
 
     obs = export(_Obs(layout, default_q).eval(), _example(layout), INPUT_NAMES, ["obs"])
-    net = export(policy, (torch.zeros(1, layout.dim),), ["policy_obs"], ["action"])
+    with warnings.catch_warnings():
+        # A ScriptModule has no Python signature for the exporter to match inputs to; it takes them in order,
+        # which is what we give. Without this, every WBC start printed that UserWarning.
+        warnings.filterwarnings("ignore", message="no signature found", category=UserWarning)
+        net = export(policy, (torch.zeros(1, layout.dim),), ["policy_obs"], ["action"])
     net.ir_version = obs.ir_version = min(obs.ir_version, net.ir_version)
     graph = compose.merge_models(obs, net, io_map=[("obs", "policy_obs")])
     opts = ort.SessionOptions()

@@ -96,6 +96,10 @@ class WbcService(Service):
             self.spec = load_spec(cfg.robot_model)
         except ValueError as exc:
             raise ComposeError(f"services.{self.name}.params.robot_model: {exc}") from None
+        if cfg.pose_compensation.enabled and cfg.pose_compensation.robot_model != cfg.robot_model:
+            raise ComposeError(f"services.{self.name}.params.pose_compensation.robot_model: "
+                               f"{cfg.pose_compensation.robot_model!r} is not this WBC's robot_model "
+                               f"{cfg.robot_model!r}: leave them equal (the compensation uses the WBC's robot)")
         path = DEFAULT_CONTROLLER_DIR if cfg.controller == "default" else Path(cfg.controller)
         try:
             controller = load_controller(path, self.spec)
