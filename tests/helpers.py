@@ -171,3 +171,15 @@ def start_service(tmp_path: Path, service: str, run: str, robot: str, params: st
     proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), service], cwd=REPO_ROOT,
                             env=child_env(), text=True, **popen)
     return proc, port
+
+
+def run_service_to_exit(tmp_path: Path, service: str, run: str, robot: str, params: str,
+                        timeout_s: float = 60.0) -> subprocess.CompletedProcess:
+    """start_service, then wait for it to exit (a configuration error's exit): its output and return code."""
+    proc, _ = start_service(tmp_path, service, run, robot, params, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)

@@ -7,18 +7,11 @@ import socket
 import subprocess
 
 import pytest
-from helpers import start_service
+from helpers import run_service_to_exit
 
 
 def _run(tmp_path, params: dict) -> subprocess.CompletedProcess:
-    proc, _ = start_service(tmp_path, "odom", "umi_odom.service:OdomService", "c1", json.dumps(params),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        out, err = proc.communicate(timeout=60)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        raise
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    return run_service_to_exit(tmp_path, "odom", "umi_odom.service:OdomService", "c1", json.dumps(params))
 
 
 @pytest.mark.parametrize(("params", "expected"), [

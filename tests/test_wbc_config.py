@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import json
-import subprocess
 
 import pytest
-from helpers import start_service
+from helpers import run_service_to_exit
 
 
 @pytest.mark.parametrize(("params", "expected"), [
@@ -16,14 +15,9 @@ from helpers import start_service
     ({"controller": "/nonexistent/ctrl"}, "services.wbc.params.controller"),
 ])
 def test_bad_params_are_one_sentence_naming_the_field(tmp_path, params, expected):
-    proc, _ = start_service(tmp_path, "wbc", "umi_wbc.service:WbcService", "c1", json.dumps(params),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        _, err = proc.communicate(timeout=60)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        raise
-    assert proc.returncode == 78, err
+    result = run_service_to_exit(tmp_path, "wbc", "umi_wbc.service:WbcService", "c1", json.dumps(params))
+    err = result.stderr
+    assert result.returncode == 78, err
     # One sentence (libraries may log before it: with MUJOCO_GL=egl, PyOpenGL says which accelerator it lacks).
     errors = [line for line in err.splitlines() if line.startswith("error")]
     assert len(errors) == 1 and expected in errors[0], err
