@@ -168,12 +168,16 @@ class WbcService(Service):
         with self._lock:
             self._pending = msg
 
+    def _local_stamp_ns(self, header: msgs.Header) -> int:
+        """The header's stamp on this host's clock (corrected by the estimated offset of the sender's)."""
+        host = header.host
+        return header.stamp_ns - (0 if host == self.bus.host else self.bus.clock.offset_ns(host))
+
     def _age_s(self, sub, now: int) -> float:
         msg = sub.latest
         if msg is None:
             return float("inf")
-        offset = 0 if msg.header.host == self.bus.host else self.bus.clock.offset_ns(msg.header.host)
-        return (now - (msg.header.stamp_ns - offset)) * 1e-9
+        return (now - self._local_stamp_ns(msg.header)) * 1e-9
 
     def _set_mode(self, mode: str, now_s: float, why: str) -> None:
         if mode != self.mode:
@@ -246,8 +250,7 @@ class WbcService(Service):
         if self.compensator is not None:
             # The joint states' stamps are compared with this one directly, as in the odometry service: the WBC
             # runs on the robot's computer with the gateway (or beside the simulator), one clock.
-            host = od.header.host
-            stamp = od.header.stamp_ns - (0 if host == self.bus.host else self.bus.clock.offset_ns(host))
+            stamp = self._local_stamp_ns(od.header)
             if now - stamp > self._trained_pose_age_ns:
                 predicted, _why = self.compensator.predict(stamp, (p.x, p.y, p.z), (o.w, o.x, o.y, o.z),
                                                            now - self._trained_pose_age_ns)

@@ -7,6 +7,7 @@ command from the files beside it rather than copied by hand.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from umi_wbc.train.variants import PAPER_ROW_NAMES, VARIANTS
@@ -46,7 +47,7 @@ def read_rows(sources: list[str | Path]) -> list[dict]:
         for name, ev in found.items():
             train = ev.get("train") or {}
             # The training's error EMAs at its end (with pushes and transports), where the job recorded them.
-            ema = ((f"{100 * train['pos_err_m']:.1f} / {57.29577951308232 * train['orn_err_rad']:.1f}")
+            ema = ((f"{100 * train['pos_err_m']:.1f} / {math.degrees(train['orn_err_rad']):.1f}")
                    if isinstance(train.get("pos_err_m"), float) and isinstance(train.get("orn_err_rad"), float)
                    else "")
             rows.append({"name": name, **{k: float(ev[k]) for k in EVAL_KEYS}, "episodes": ev.get("episodes"),
@@ -61,11 +62,17 @@ def read_rows(sources: list[str | Path]) -> list[dict]:
     return sorted(rows, key=lambda r: order.get(r["name"], len(order)))
 
 
+COLUMNS = ("variant", "pos err cm", "orn err deg", "survival %", "power W", "iterations", "episodes",
+           "training EMA at the end: pos cm / orn deg")
+
+
+def cells(r: dict) -> list[str]:
+    """One row as COLUMNS' text (the Markdown table and the console's)."""
+    return [r["label"], f"{r['pos_err_cm']:.2f}", f"{r['orn_err_deg']:.2f}", f"{r['survival_pct']:.1f}",
+            f"{r['power_w']:.0f}", str(r["iterations"] or ""), str(r["episodes"] or ""), r["train_ema_cm_deg"]]
+
+
 def markdown(rows: list[dict]) -> str:
-    lines = ["| variant | pos err cm | orn err deg | survival % | power W | iterations | episodes | "
-             "training EMA at the end: pos cm / orn deg |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['label']} | {r['pos_err_cm']:.2f} | {r['orn_err_deg']:.2f} | {r['survival_pct']:.1f} | "
-                     f"{r['power_w']:.0f} | {r['iterations'] or ''} | {r['episodes'] or ''} | "
-                     f"{r['train_ema_cm_deg']} |")
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(cells(r)) + " |" for r in rows]
     return "\n".join(lines)

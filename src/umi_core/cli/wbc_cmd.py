@@ -158,7 +158,7 @@ def table(
     as_json: JsonOpt = False,
 ) -> None:
     """Evaluations side by side, in the paper's Table 1 order: pos err, orn err, survival, power, iterations."""
-    from umi_wbc.train.table import TableError, markdown, read_rows
+    from umi_wbc.train.table import COLUMNS, TableError, cells, markdown, read_rows
 
     try:
         rows = read_rows(sources)
@@ -171,10 +171,7 @@ def table(
     else:
         from rich.table import Table
 
-        t = Table("variant", "pos err cm", "orn err deg", "survival %", "power W", "iterations", "episodes",
-                  "train EMA cm / deg")
+        t = Table(*COLUMNS)
         for r in rows:
-            t.add_row(r["label"], f"{r['pos_err_cm']:.2f}", f"{r['orn_err_deg']:.2f}", f"{r['survival_pct']:.1f}",
-                      f"{r['power_w']:.0f}", str(r["iterations"] or ""), str(r["episodes"] or ""),
-                      r["train_ema_cm_deg"])
+            t.add_row(*cells(r))
         console.print(t)
