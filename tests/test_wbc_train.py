@@ -129,6 +129,12 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
     row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
     assert abs(row["action_std"] - 0.3) < 0.05, row["action_std"]  # the default starts at 1.0
+    # A chunk resumed without the knobs keeps them (config.json is rewritten with what ran).
+    train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
+          resume=tmp_path / "run" / "model_0.pt")
+    ppo = json.loads((tmp_path / "run" / "config.json").read_text())["ppo"]
+    assert ppo["algorithm"]["entropy_coef"] == 0.0
+    assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
 
 
 def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_path):

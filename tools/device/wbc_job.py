@@ -2,6 +2,8 @@
 
   python tools/device/wbc_job.py main   --budget-s 520   # env bench, train "ours" (time-boxed), eval 500 toss
   python tools/device/wbc_job.py main --resume-from .dev/ours/ours.tgz --no-bench  # continue a returned run
+  python tools/device/wbc_job.py data; python tools/device/wbc_job.py main --name ent003 --entropy-coef 0.003 \
+      --no-bench --no-cache-out > $OUT/ent003.txt 2>&1 &  ... ; wait  # runs of other knobs side by side
   python tools/device/wbc_job.py ablate --iterations N --variants ours,no_preview,...  # equal-budget Table 1
   python tools/device/wbc_job.py data; for v in ours no_preview body_frame random_traj deepwbc; do
       python tools/device/wbc_job.py ablate --no-bench --iterations N --variants $v & done; wait  # side by side
@@ -163,14 +165,16 @@ def main(args) -> None:
         results["env_bench"] = env_bench(args.envs, timeout_s=min(240.0, args.budget_s / 3))
         log(f"env bench: {json.dumps(results['env_bench'])}")
         (OUT / "env_bench.json").write_text(json.dumps(results["env_bench"], indent=1))
-    run = WORK / "ours"
+    run = WORK / args.name
     if args.resume_from:
         unpack_run(args.resume_from, run)
     resume = last_checkpoint(run) if args.resume or args.resume_from else None
     left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
     results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
-    pack_run(run, "ours")
-    (OUT / "main.json").write_text(json.dumps(results, indent=1))
+    results["knobs"] = {"envs": args.envs, "entropy_coef": args.entropy_coef, "init_std": args.init_std,
+                        "pose_latency_ms": args.pose_latency_ms}
+    pack_run(run, args.name)
+    (OUT / ("main.json" if args.name == "ours" else f"main_{args.name}.json")).write_text(json.dumps(results, indent=1))
 
 
 def data(args) -> tuple[Path, Path, Path]:
@@ -220,9 +224,13 @@ if __name__ == "__main__":
     m.add_argument("--budget-s", type=float, default=520.0, help="the whole job, bench and eval included")
     m.add_argument("--reserve-s", type=float, default=60.0, help="kept for export, eval and packing")
     m.add_argument("--iterations", type=int, default=3000)
-    m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/ours from its last checkpoint")
-    m.add_argument("--resume-from", help="an ours.tgz of an earlier call (carried from another machine): continue it")
+    m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/NAME from its last checkpoint")
+    m.add_argument("--resume-from", help="a NAME.tgz of an earlier call (carried from another machine): continue it")
     m.add_argument("--no-bench", dest="bench", action="store_false")
+    m.add_argument("--name", default="ours",
+                   help="the run's name (its folder, tgz and main_NAME.json): runs of other knobs side by side")
+    m.add_argument("--no-cache-out", dest="cache_out", action="store_false",
+                   help="do not return the kernel cache (runs side by side would write the one file at once)")
     a = sub.add_parser("ablate")
     a.add_argument("--iterations", type=int, required=True)
     a.add_argument("--variants", default="ours,no_preview,body_frame,random_traj,deepwbc")
@@ -256,6 +264,6 @@ if __name__ == "__main__":
     log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")
     {"main": main, "ablate": ablate, "data": data}[args.job](args)
     # Not from one-variant ablate processes: those run side by side and would write the one file at once.
-    if args.job == "main" or (args.job == "ablate" and "," in args.variants):
+    if (args.job == "main" and args.cache_out) or (args.job == "ablate" and "," in args.variants):
         save_warp_cache()
     log("done")

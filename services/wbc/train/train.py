@@ -111,6 +111,24 @@ def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
     runner.save = save_with_curriculum
 
 
+def _recorded_knobs(out_dir: Path, entropy_coef: float | None, init_std: float | None,
+                    pose_latency_range_s: tuple[float, float] | None):
+    """A resumed run keeps the knobs its config.json recorded unless they are given again: a chunk continued
+    without repeating --entropy-coef would otherwise go on with the default and overwrite the record."""
+    path = out_dir / "config.json"
+    if not path.exists():
+        return entropy_coef, init_std, pose_latency_range_s
+    cfg = json.loads(path.read_text())
+    if entropy_coef is None:
+        entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
+    if init_std is None:
+        init_std = cfg["ppo"]["actor"]["distribution_cfg"]["init_std"]
+    if pose_latency_range_s is None:
+        recorded = cfg["env"]["randomisation"].get("pose_latency_range_s")
+        pose_latency_range_s = None if recorded is None else tuple(recorded)
+    return entropy_coef, init_std, pose_latency_range_s
+
+
 def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "ours", iterations: int = 1500,
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
@@ -120,13 +138,17 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
     (umi_wbc.train.dist): its device, seed and share of `num_envs` follow from its rank; rank 0 writes.
-    entropy_coef / init_std: None keeps ppo_config's (the facts') values; config.json records what ran.
+    entropy_coef / init_std: None keeps ppo_config's (the facts') values, or a resumed run's (its config.json
+    records what ran).
     pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms)."""
     rank = dist.current()
     device = dist.rank_device(device, rank)
     dist.init(device, rank)
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
+    if resume is not None:
+        entropy_coef, init_std, pose_latency_range_s = _recorded_knobs(out_dir, entropy_coef, init_std,
+                                                                       pose_latency_range_s)
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
                    pose_latency_range_s=pose_latency_range_s)
     knobs = {k: v for k, v in (("entropy_coef", entropy_coef), ("init_std", init_std)) if v is not None}
