@@ -69,7 +69,7 @@ def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path
 
 def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
     # 75 ms on odom/pose (its own 10 ms zeroed, as the latency sweep does): without compensation the default
-    # controller fell in both episodes of the sweep (docs/wbc_service.md); with it, it tracks as at 0 ms.
+    # controller fell in both episodes of the sweep (docs/wbc_service.md); with it (the default), it tracks as at 0 ms.
     wbc: dict = {}
 
     def during(t_s: float, watch) -> None:
@@ -77,7 +77,7 @@ def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
 
     ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=TRACK_S + 60.0, netem=["umi/*/odom/pose delay=75ms"],
                      during=during, overrides=["policy.generate.kind=toss", f"policy.generate.duration_s={TRACK_S:g}",
-                                               "odom.sim.latency_s=0", "wbc.pose_compensation.enabled=true"])
+                                               "odom.sim.latency_s=0"])
     s = ep.summary
     assert s["tracking_started"] and s["policy_done"] and s["crashed"] == [], (s["events"], s["crashed"])
     assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the toss"

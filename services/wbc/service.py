@@ -84,9 +84,10 @@ class WbcService(Service):
             "training, where the policy acts right after a physics step), or on this process's own clock")
         state_decimation: int = Field(4, ge=1, description="joint states per control step (200 Hz / 50 Hz)")
         pose_compensation: CompensationConfig = Field(
-            default_factory=CompensationConfig, description="forward-integrate odom/pose from its stamp to the "
-            "age the controller was trained with (its pose_latency_s), with the joint states' leg kinematics and "
-            "gyro (umi_odom.compensation): for odometry that arrives later than in training")
+            default_factory=lambda: CompensationConfig(enabled=True), description="forward-integrate odom/pose "
+            "from its stamp to the age the controller was trained with (its pose_latency_s), with the joint "
+            "states' leg kinematics and gyro (umi_odom.compensation): for odometry that arrives later than in "
+            "training. On by default; its robot_model is the WBC's unless given")
 
     cfg: Config
 
@@ -96,6 +97,8 @@ class WbcService(Service):
             self.spec = load_spec(cfg.robot_model)
         except ValueError as exc:
             raise ComposeError(f"services.{self.name}.params.robot_model: {exc}") from None
+        if "robot_model" not in cfg.pose_compensation.model_fields_set:
+            cfg.pose_compensation = cfg.pose_compensation.model_copy(update={"robot_model": cfg.robot_model})
         if cfg.pose_compensation.enabled and cfg.pose_compensation.robot_model != cfg.robot_model:
             raise ComposeError(f"services.{self.name}.params.pose_compensation.robot_model: "
                                f"{cfg.pose_compensation.robot_model!r} is not this WBC's robot_model "
