@@ -203,3 +203,22 @@ def test_sim_check_json_has_the_keys_of_the_issue():
     for key in ("total_mass_kg", "n_joints", "stand_height_drift_m", "non_foot_contacts"):
         assert key in r
     assert r["n_joints"] == 18 and r["non_foot_contacts"] == []
+
+
+def test_the_camera_renders_below_the_physics_priority():
+    # The wrist camera's render thread (and Mesa's threads it starts) yield to the simulation loop: a slow frame
+    # lowers the camera rate, not the physics' (docs/wbc_service.md measures the control path with and without).
+    import os
+
+    from umi_sim.camera import CAMERA_NICE, WristCamera
+    from umi_sim.model import RobotModel
+
+    frames = []
+    cam = WristCamera(RobotModel(SPEC), 64, 48, 80, publish=lambda _i, img: frames.append(img))
+    try:
+        ours = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, cam._thread.native_id) == min(19, ours + CAMERA_NICE)
+        cam.submit(0, RobotModel(SPEC).mj.qpos0, 1)
+        assert wait_for(lambda: frames, 10.0)
+    finally:
+        cam.close()

@@ -7,6 +7,7 @@ replaced by a newer one, so a slow renderer lowers the camera rate, not the phys
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -26,6 +27,23 @@ log = logging.getLogger(__name__)
 class Snapshot:
     qpos: np.ndarray
     stamp_ns: int
+
+
+CAMERA_NICE = 10
+
+
+def _yield_to_physics() -> None:
+    """Run this thread (and the renderer threads it starts: Mesa's llvmpipe spawns its own, which inherit it) at a
+    lower priority than the simulation loop: time-shared, 10 nice levels below the process, also when the process
+    runs at SCHED_FIFO. A frame that renders late costs the camera rate; physics that steps late costs the control
+    path (measured: docs/wbc_service.md)."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:  # 0 = this thread (Linux schedules threads)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + CAMERA_NICE))
+    except (OSError, AttributeError) as exc:  # not Linux, or not permitted: render at the process's priority
+        log.debug("camera thread priority unchanged: %s", exc)
 
 
 class WristCamera:
@@ -71,6 +89,7 @@ class WristCamera:
                 self._cond.wait_for(lambda: self._done >= mine or self._stop, timeout=10.0)
 
     def _open(self) -> bool:
+        _yield_to_physics()
         # The GL context belongs to the thread that creates it: it is created and used in one thread only.
         try:
             self._renderer = mujoco.Renderer(self.model.mj, self.height_px, self.width_px)
