@@ -111,11 +111,11 @@ def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
     runner.save = save_with_curriculum
 
 
-def _recorded_knobs(out_dir: Path, entropy_coef: float | None, init_std: float | None,
+def _recorded_knobs(resume: Path, entropy_coef: float | None, init_std: float | None,
                     pose_latency_range_s: tuple[float, float] | None):
-    """A resumed run keeps the knobs its config.json recorded unless they are given again: a chunk continued
-    without repeating --entropy-coef would otherwise go on with the default and overwrite the record."""
-    path = out_dir / "config.json"
+    """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
+    again: a chunk continued without repeating --entropy-coef would otherwise go on with the default."""
+    path = resume.parent / "config.json"
     if not path.exists():
         return entropy_coef, init_std, pose_latency_range_s
     cfg = json.loads(path.read_text())
@@ -147,7 +147,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
     if resume is not None:
-        entropy_coef, init_std, pose_latency_range_s = _recorded_knobs(out_dir, entropy_coef, init_std,
+        entropy_coef, init_std, pose_latency_range_s = _recorded_knobs(Path(resume), entropy_coef, init_std,
                                                                        pose_latency_range_s)
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
                    pose_latency_range_s=pose_latency_range_s)
