@@ -1,0 +1,83 @@
+"""A trained diffusion policy in the loop: compose/sim.yaml with a PolicyServer on CHECKPOINT that the WBC follows.
+
+    .venv/bin/python tools/policy_in_loop.py CHECKPOINT [--out DIR] [--swap-after-s S] [--seconds 20]
+
+The replayed toss of compose/sim.yaml (policy id "a") still runs: it ends the episode (sim-in-the-loop episodes
+end when the policy service is done) and, with --swap-after-s, the WBC follows it first and is handed to the
+diffusion server ("d") that many seconds into tracking (`umi policy use d`), so the server starts from a
+replayed, open-gripper pose instead of stand-up's. Prints one JSON line: tracking error against the followed
+targets, fell, the chunks the WBC accepted and refused, and what the TCP did (path length, 99.5th-percentile
+speed, gripper range), from the episode's MCAP.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from umi_core.record import read_messages
+from umi_wbc.simloop import isolated_copy, run_episode
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--out", type=Path, default=Path(".umi/policy-in-loop"))
+    p.add_argument("--swap-after-s", type=float, help="follow the replayed toss first, then d from this time")
+    p.add_argument("--seconds", type=float, default=20.0, help="seconds of tracking")
+    args = p.parse_args()
+    if not args.checkpoint.is_file():
+        sys.exit(f"{args.checkpoint}: no such checkpoint (give a latest.ckpt that `umi policy train` wrote)")
+    os.environ.setdefault("UMI_STATE_DIR", str(args.out / "state"))
+    first = "a" if args.swap_after_s is not None else "d"
+
+    def edit(doc: dict) -> None:
+        doc["services"]["policy"]["params"]["policy_id"] = "a"
+        doc["services"]["d"] = {"host": "local", "run": "umi_policy.server:PolicyServer", "restart": "no",
+                                "params": {"checkpoint": str(args.checkpoint.resolve()), "device": "cpu",
+                                           "cpu_threads": 1}}
+        doc["services"]["wbc"]["params"]["policy_id"] = first
+
+    compose = isolated_copy(ROOT / "compose" / "sim.yaml", args.out, edit)
+    swapped: dict = {}
+
+    def during(t_s: float, _watch) -> bool:
+        if args.swap_after_s is not None and not swapped and t_s > args.swap_after_s:
+            r = subprocess.run([sys.executable, "-m", "umi_core.cli", "policy", "use", "d", "--compose", str(compose)],
+                               capture_output=True, text=True, timeout=60)
+            swapped["at_s"], swapped["rc"] = t_s, r.returncode
+        return t_s > args.seconds
+
+    ep = run_episode(compose, args.out / "rec", timeout_s=args.seconds + 60.0, during=during,
+                     overrides=[f"policy.generate.duration_s={args.seconds + 5.0:g}"])
+    pos, width, t = [], [], []
+    for m in read_messages(ep.recording):
+        if m.topic.endswith("/ee/state"):
+            q = m.message.tcp_in_task.position_m
+            pos.append([q.x, q.y, q.z])
+            width.append(m.message.gripper_width_m)
+            t.append(m.message.header.stamp_ns / 1e9)
+    pos_m, t_s = np.asarray(pos), np.asarray(t)
+    step_m = np.linalg.norm(np.diff(pos_m, axis=0), axis=1)
+    s = ep.summary
+    print(json.dumps({
+        "checkpoint": str(args.checkpoint), "followed_first": first, "swap": swapped,
+        "pos_err_cm": s["pos_err_cm"], "orn_err_deg": s["orn_err_deg"], "fell": s["fell"],
+        "trajectories_accepted": s["wbc"].get("trajectories"), "trajectories_refused": s["wbc"].get(
+            "rejected_trajectories"),
+        "tcp_path_m": float(step_m.sum()),
+        "tcp_speed_p995_mps": float(np.percentile(step_m / np.maximum(np.diff(t_s), 1e-3), 99.5)),
+        "gripper_min_m": float(min(width)), "gripper_max_m": float(max(width)), "recording": str(ep.recording),
+    }))
+
+
+if __name__ == "__main__":
+    main()
