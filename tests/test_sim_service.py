@@ -208,17 +208,28 @@ def test_sim_check_json_has_the_keys_of_the_issue():
 def test_the_camera_renders_below_the_physics_priority():
     # The wrist camera's render thread (and Mesa's threads it starts) yield to the simulation loop: a slow frame
     # lowers the camera rate, not the physics' (docs/wbc_service.md measures the control path with and without).
+    # In a process of its own: MuJoCo picks its GL backend at import, and this test process may have imported it
+    # without EGL.
     import os
+    import subprocess
+    import sys
 
-    from umi_sim.camera import CAMERA_NICE, WristCamera
-    from umi_sim.model import RobotModel
-
-    frames = []
-    cam = WristCamera(RobotModel(SPEC), 64, 48, 80, publish=lambda _i, img: frames.append(img))
-    try:
-        ours = os.getpriority(os.PRIO_PROCESS, 0)
-        assert os.getpriority(os.PRIO_PROCESS, cam._thread.native_id) == min(19, ours + CAMERA_NICE)
-        cam.submit(0, RobotModel(SPEC).mj.qpos0, 1)
-        assert wait_for(lambda: frames, 10.0)
-    finally:
-        cam.close()
+    code = """
+import json, os, time
+from umi_sim.camera import CAMERA_NICE, WristCamera
+from umi_sim.model import RobotModel
+model, frames = RobotModel(), []
+cam = WristCamera(model, 64, 48, 80, publish=lambda _i, img: frames.append(img))
+cam.submit(0, model.mj.qpos0, 1)
+t = time.monotonic()
+while not frames and time.monotonic() - t < 10.0:
+    time.sleep(0.01)
+print(json.dumps({"process": os.getpriority(os.PRIO_PROCESS, 0), "camera": os.getpriority(os.PRIO_PROCESS,
+      cam._thread.native_id), "step": CAMERA_NICE, "frames": len(frames)}))
+cam.close()
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "MUJOCO_GL": "egl"})
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["camera"] == min(19, r["process"] + r["step"]) and r["frames"] >= 1, r
