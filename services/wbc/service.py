@@ -97,11 +97,12 @@ class WbcService(Service):
             self.spec = load_spec(cfg.robot_model)
         except ValueError as exc:
             raise ComposeError(f"services.{self.name}.params.robot_model: {exc}") from None
-        if "robot_model" not in cfg.pose_compensation.model_fields_set:
-            cfg.pose_compensation = cfg.pose_compensation.model_copy(update={"robot_model": cfg.robot_model})
-        if cfg.pose_compensation.enabled and cfg.pose_compensation.robot_model != cfg.robot_model:
+        comp = cfg.pose_compensation
+        # The compensator gets the WBC's robot (self.spec); its own robot_model (the odometry service's way to
+        # name one) may only repeat it.
+        if comp.enabled and "robot_model" in comp.model_fields_set and comp.robot_model != cfg.robot_model:
             raise ComposeError(f"services.{self.name}.params.pose_compensation.robot_model: "
-                               f"{cfg.pose_compensation.robot_model!r} is not this WBC's robot_model "
+                               f"{comp.robot_model!r} is not this WBC's robot_model "
                                f"{cfg.robot_model!r}: leave them equal (the compensation uses the WBC's robot)")
         path = DEFAULT_CONTROLLER_DIR if cfg.controller == "default" else Path(cfg.controller)
         try:
@@ -144,7 +145,7 @@ class WbcService(Service):
         self._ee = msgs.EEState()
         # The pose the controller was trained on was this old; compensation brings a later one back to it.
         self._trained_pose_age_ns = int(float(controller.metadata.get("pose_latency_s", 0.0)) * 1e9)
-        self.compensator = Compensator(self.spec, cfg.pose_compensation) if cfg.pose_compensation.enabled else None
+        self.compensator = Compensator(self.spec, comp) if comp.enabled else None
         self._states_seen = 0
         if cfg.trigger == "joints/state":
             self.trigger = threading.Event()
@@ -176,12 +177,6 @@ class WbcService(Service):
         host = header.host
         return header.stamp_ns - (0 if host == self.bus.host else self.bus.clock.offset_ns(host))
 
-    def _age_s(self, sub, now: int) -> float:
-        msg = sub.latest
-        if msg is None:
-            return float("inf")
-        return (now - self._local_stamp_ns(msg.header)) * 1e-9
-
     def _set_mode(self, mode: str, now_s: float, why: str) -> None:
         if mode != self.mode:
             self.event(f"{self.mode} -> {mode}: {why}")
@@ -196,9 +191,12 @@ class WbcService(Service):
         cfg = self.cfg
         now = now_ns()
         now_s = now * 1e-9
-        js = self.state_sub.latest
-        state_ok = js is not None and self._age_s(self.state_sub, now) <= cfg.state_timeout_s
-        odom_ok = self._age_s(self.odom_sub, now) <= cfg.odom_timeout_s
+        # Each input read once: the staleness checks and the step use the same messages (Zenoh's thread may
+        # replace them meanwhile), and the pose's stamp serves the check and the compensation.
+        js, od = self.state_sub.latest, self.odom_sub.latest
+        state_ok = js is not None and (now - self._local_stamp_ns(js.header)) * 1e-9 <= cfg.state_timeout_s
+        od_stamp_ns = None if od is None else self._local_stamp_ns(od.header)
+        odom_ok = od_stamp_ns is not None and (now - od_stamp_ns) * 1e-9 <= cfg.odom_timeout_s
         if js is not None and js.joint_order_crc32 not in (0, self.spec.joint_order_crc32):
             self.counts["wrong_joint_order"] += 1
             self.event("joints/state has another joint order (CRC): not used")
@@ -223,7 +221,7 @@ class WbcService(Service):
             self._set_mode("STAND_UP", now_s, "joint states arrived")
         if self.mode in CONTROLLED and not (state_ok and odom_ok):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
-        base = self._base_in_task(now)
+        base = None if od is None else self._base_in_task(od, od_stamp_ns, now)
         tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
         self._take_trajectory(tcp, now_s, odom_ok and state_ok)
         if self.mode == "TRACK" and (why := self.selector.lost()) is not None:
@@ -245,15 +243,13 @@ class WbcService(Service):
         if tcp is not None and state_ok:
             self._publish_ee(tcp, js.gripper_width_m)  # after the command: not on the control path
 
-    def _base_in_task(self, now: int) -> np.ndarray | None:
-        od = self.odom_sub.latest
-        if od is None:
-            return None
+    def _base_in_task(self, od: msgs.BasePose, stamp: int, now: int) -> np.ndarray:
+        """The base in the task frame from ``od`` (stamped ``stamp`` on this host's clock), compensated to the
+        controller's trained pose age where it is older."""
         p, o = od.base_in_task.position_m, od.base_in_task.orientation
         if self.compensator is not None:
             # The joint states' stamps are compared with this one directly, as in the odometry service: the WBC
             # runs on the robot's computer with the gateway (or beside the simulator), one clock.
-            stamp = self._local_stamp_ns(od.header)
             if now - stamp > self._trained_pose_age_ns:
                 predicted, _why = self.compensator.predict(stamp, (p.x, p.y, p.z), (o.w, o.x, o.y, o.z),
                                                            now - self._trained_pose_age_ns)
