@@ -73,6 +73,8 @@ def test_stand_refuse_track_and_survive_garbage(stack):
     bus.subscriber("ee/state", ees.append)
     wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 90.0, interval_s=0.2, what="wbc standing")
     wait_for(lambda: ees, 5.0, what="ee/state")
+    # Standing up, the gripper stays where it was (the sim starts it open): the WBC does not move it unasked.
+    assert commands and np.allclose([c.gripper_width_m for c in commands], SPEC.gripper_width_range_m[1])
     pub = bus.publisher("ee/trajectory")
 
     pub.publish(trajectory_at(ees[-1], offset_m=(0.8, 0.0, 0.0)))  # 0.8 m away: refused, the robot holds
@@ -110,6 +112,10 @@ def test_stale_odometry_stops_tracking_and_stale_joint_states_damp(stack):
     sim.terminate()  # joint states stop too: after damp_after_s, damping
     wait_for(lambda: latest_metrics(statuses).get("mode") == 0.0, 10.0, interval_s=0.1, what="damping")
     assert commands[-1].mode == msgs.JointCommand.MODE_DAMPING and wbc.poll() is None
+    # Standing and damping after tracking keep the trajectory's gripper width: what it carried is not dropped.
+    widths = np.array([c.gripper_width_m for c in commands])
+    tracked = np.flatnonzero(np.isclose(widths, 0.04))
+    assert len(tracked) and np.allclose(widths[tracked[0]:], 0.04)
 
 
 @pytest.mark.with_policy

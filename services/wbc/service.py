@@ -22,13 +22,14 @@ Modes (the status's ``mode`` metric; every change is an event):
     any mode --(inputs stale longer than damp_after_s)--> DAMP
 
 STAND and STAND_UP are a joint-space PD towards the default pose, or after tracking the last joint targets (the
-executor runs it at its own rate), so they need neither the policy nor the odometry. TRACK and HOLD run the
-exported controller on the shared observation: HOLD is tracking a target that no longer moves, so the legs
-keep balancing while the arm holds (a policy that dies mid-trajectory leaves the TCP where it was). Safety:
-a trajectory is refused (and the robot holds) if a target lies more than ``max_target_distance_m`` from the
-current TCP, or its first target is farther than ``start_max_error_m`` / ``start_max_error_rad`` when tracking
-would start; relative targets are clipped per axis to ``max_relative_target_m``; every command is finite and
-within the joint ranges, or it is not sent (the executor's command timeout then damps).
+executor runs it at its own rate), so they need neither the policy nor the odometry. The gripper follows the
+trajectory's width while tracking and otherwise keeps its last width (at start-up the measured one). TRACK and
+HOLD run the exported controller on the shared observation: HOLD is tracking a target that no longer moves, so
+the legs keep balancing while the arm holds (a policy that dies mid-trajectory leaves the TCP where it was).
+Safety: a trajectory is refused (and the robot holds) if a target lies more than ``max_target_distance_m`` from
+the current TCP, or its first target is farther than ``start_max_error_m`` / ``start_max_error_rad`` when
+tracking would start; relative targets are clipped per axis to ``max_relative_target_m``; every command is
+finite and within the joint ranges, or it is not sent (the executor's command timeout then damps).
 """
 
 from __future__ import annotations
@@ -125,6 +126,11 @@ class WbcService(Service):
         self._mode_since_s = 0.0
         self._stand_from_q: np.ndarray | None = None
         self._hold_q: np.ndarray | None = None  # the last tracking targets: STAND after TRACK holds the TCP there
+        # The gripper moves only when a trajectory commands it: from the first joint state on, the commands
+        # keep the width measured then (the robot wakes up holding what it holds); after tracking, the last
+        # commanded one (a robot that stops tracking, or damps, does not drop what it carries). Before any
+        # joint state, closed.
+        self._hold_width_m: float | None = None
         self._stale_since_s: float | None = None
         self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
                        "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0,
@@ -214,6 +220,8 @@ class WbcService(Service):
         if js is None:
             self._send_damping()
             return
+        if self._hold_width_m is None:
+            self._hold_width_m = float(js.gripper_width_m)
         q = np.asarray(js.position_rad)
         self._state_stamp_ns = js.header.stamp_ns
         if self.mode == "DAMP" and state_ok:
@@ -321,8 +329,8 @@ class WbcService(Service):
             self.counts["non_finite_actions"] += 1
             self._set_mode("STAND", now_s, str(exc))
             return
-        self._hold_q = q_target
-        self._send(Mode.MODE_POSITION, q_target, self.kp, self.kd, float(width[now_i]))
+        self._hold_q, self._hold_width_m = q_target, float(width[now_i])
+        self._send(Mode.MODE_POSITION, q_target, self.kp, self.kd, self._hold_width_m)
         k = self._n_steps % len(self._step_us)
         self._step_us[k] = compute_ns / 1e3
         self._to_send_us[k] = (self._sent_ns - self._step_start_ns) / 1e3
@@ -342,11 +350,15 @@ class WbcService(Service):
                 self._set_mode("STAND", now_s, "stood up")
         else:
             target = default
-        self._send(Mode.MODE_POSITION, np.clip(target, self.rt.q_lo, self.rt.q_hi), self.kp, self.kd, 0.0)
+        self._send(Mode.MODE_POSITION, np.clip(target, self.rt.q_lo, self.rt.q_hi), self.kp, self.kd,
+                   self._gripper_hold_m())
+
+    def _gripper_hold_m(self) -> float:
+        return 0.0 if self._hold_width_m is None else self._hold_width_m
 
     def _send_damping(self) -> None:
         # kp = 0 makes the position irrelevant to the executor; it is still a valid one (every command field is).
-        self._send(Mode.MODE_DAMPING, self.rt.default_q, self._no_kp, self._damping_kd, 0.0)
+        self._send(Mode.MODE_DAMPING, self.rt.default_q, self._no_kp, self._damping_kd, self._gripper_hold_m())
 
     def _send(self, mode, q_target, kp, kd, width: float) -> None:
         if not (np.isfinite(q_target).all() and np.isfinite(kp).all() and np.isfinite(kd).all()):
