@@ -113,7 +113,11 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert rows[0]["train_loss"] > rows[-1]["train_loss"], (rows[0], rows[-1])
     print({"first_train_loss": rows[0]["train_loss"], "last_train_loss": rows[-1]["train_loss"],
-           "val_loss": result["final_val_loss"]})
+           "val_loss": result["final_val_loss"], **result["final_action_errors"]})
+    # The open-loop errors of the EMA weights on validation samples, in the last row and the result.
+    errors = result["final_action_errors"]
+    assert set(errors) == {"val_pos_err_m", "val_first_step_pos_err_m", "val_orn_err_deg", "val_width_err_m"}
+    assert all(np.isfinite(v) and v >= 0 for v in errors.values()) and set(errors) <= set(rows[-1])
     ckpt = read_checkpoint(result["checkpoint"])
     assert ckpt.policy_cfg.horizon == 16 and ckpt.policy_cfg.low_dim_obs["robot0_eef_pos"] == (3, 2)  # cup
     assert ckpt.cfg["serving"] == {"executed_steps": 8, "frequency_hz": 5.0}
@@ -125,6 +129,22 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     bad = umi_cli("policy", "train", str(tmp_path / "none.zarr.zip"), "--cameras", "", "--device", "cpu",
                   timeout_s=120)
     assert bad.returncode != 0 and "does not exist" in bad.stderr
+
+
+def test_action_errors_are_in_metres_and_degrees():
+    from umi_policy.pose_repr import action_errors, to_action
+
+    rel = np.tile(np.eye(4), (2, 16, 1, 1))  # two samples, 16 steps at the current pose
+    demonstrated = to_action(rel, np.full((2, 16), 0.05))
+    moved = rel.copy()
+    moved[:, :, 0, 3] += 0.02  # 2 cm off in x everywhere
+    moved[:, 8:, :3, :3] = quat_to_matrix(quat_from_rotvec(np.array([0.0, 0.0, np.pi / 2])))  # 90 deg from step 8
+    predicted = to_action(moved, np.full((2, 16), 0.03))
+    e = action_errors(predicted, demonstrated, steps=16)
+    assert e["pos_err_m"] == pytest.approx(0.02) and e["first_step_pos_err_m"] == pytest.approx(0.02)
+    assert e["orn_err_deg"] == pytest.approx(45.0) and e["width_err_m"] == pytest.approx(0.02)
+    assert action_errors(predicted, demonstrated, steps=8)["orn_err_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert action_errors(demonstrated, demonstrated, steps=16)["pos_err_m"] == 0.0
 
 
 def test_data_loader_workers_train_on_the_same_batches(dataset, tmp_path):

@@ -12,6 +12,7 @@ import numpy as np
 
 from umi_traj.rotations import (
     matrix_from_rot6d,
+    quat_angle,
     quat_from_matrix,
     quat_from_rotvec,
     quat_to_matrix,
@@ -67,6 +68,20 @@ def from_action(action: np.ndarray, t_cur: np.ndarray) -> tuple[np.ndarray, np.n
     action = np.asarray(action, dtype=np.float64)
     t = absolute(t_cur, from_pose9d(action[..., :9]))
     return t[..., :3, 3], quat_from_matrix(t[..., :3, :3]), action[..., 9]
+
+
+def action_errors(predicted: np.ndarray, demonstrated: np.ndarray, steps: int) -> dict[str, float]:
+    """Open-loop errors of predicted actions against the demonstrations' (both (B, horizon, 10), relative), over
+    the first ``steps`` (those a server executes), in units: UMI's ``train_action_mse_error`` made readable.
+    ``first_step_pos_err_m`` is step 0's position error: every demonstration's step 0 is the current pose, so it
+    goes to 0 as the denoiser learns, whatever the multimodality of the later steps."""
+    p, d = np.asarray(predicted, np.float64)[:, :steps], np.asarray(demonstrated, np.float64)[:, :steps]
+    pos = np.linalg.norm(p[..., POS] - d[..., POS], axis=-1)
+    angle = quat_angle(quat_from_matrix(matrix_from_rot6d(p[..., ROT6D])),
+                       quat_from_matrix(matrix_from_rot6d(d[..., ROT6D])))
+    return {"pos_err_m": float(pos.mean()), "first_step_pos_err_m": float(pos[:, 0].mean()),
+            "orn_err_deg": float(np.degrees(angle).mean()),
+            "width_err_m": float(np.abs(p[..., WIDTH] - d[..., WIDTH]).mean())}
 
 
 def low_dim_obs(poses: np.ndarray, gripper_width_m: np.ndarray, start_pose: np.ndarray) -> dict[str, np.ndarray]:

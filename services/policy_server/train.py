@@ -4,7 +4,10 @@ AdamW 3e-4 (the camera encoders at a tenth), batch 64, the denoising loss, an EM
 cosine learning-rate decay after a warm-up; horizons and down-sampling from the task's settings (umi_policy.tasks).
 Episodes are split into train and validation by episode. Writes ``<out>/latest.ckpt`` (UMI's format: our
 checkpoint reader and `umi policy inspect` read it; the server will load it) and ``<out>/metrics.jsonl`` (one row
-per logged step: train loss, and validation loss at each evaluation).
+per logged step: train loss; at each evaluation the validation loss and the open-loop action errors of the EMA
+weights, which the server runs, on a fixed batch of validation samples: ``val_pos_err_m``, ``val_orn_err_deg``,
+``val_width_err_m`` over the executed steps, and ``val_first_step_pos_err_m``, which goes to 0 as the denoiser
+learns (umi_policy.pose_repr.action_errors; ``train_*`` when there is no validation split).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import torch
 
 from umi_policy.dataset import LOW_DIM_KEYS, LOW_DIM_SIZES, UmiDataset, fit_normalizer
 from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, ema_parameters, make_ema
+from umi_policy.pose_repr import action_errors
 from umi_policy.tasks import task as task_settings
 from umi_policy.umi_ckpt import save_checkpoint, umi_config
 from umi_traj.replay_buffer import UMI_FPS, episode_bounds, open_replay_buffer
@@ -63,6 +67,12 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                             betas=(0.95, 0.999), eps=1e-8, weight_decay=1e-6)
     base_lrs = [g["lr"] for g in opt.param_groups]
     ema = make_ema(policy)
+    ema_policy = DiffusionPolicy(cfg)  # the weights a server runs: the EMA's, copied in for each evaluation
+    ema_policy.load_state_dict(policy.state_dict())
+    ema_policy.to(device).eval()
+    probe_set, probe_name = (val_set, "val") if val_set is not None else (train_set, "train")
+    probe = torch.utils.data.default_collate(  # fixed samples spread over the split: comparable across steps
+        [probe_set[int(i)] for i in torch.linspace(0, len(probe_set) - 1, min(batch_size, len(probe_set)))])
     gen = torch.Generator().manual_seed(seed)
     # Workers decode the JPEG-XL frames (each opens its own store: UmiDataset.__getstate__); on a GPU the
     # images are what a step waits for.
@@ -93,6 +103,14 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
         policy.train()
         return total / max(1, count)
 
+    def action_error() -> dict[str, float]:
+        ema.copy_to(ema_parameters(ema_policy))
+        obs, action = probe
+        g = torch.Generator(device=device).manual_seed(1234)
+        pred = ema_policy.predict_action({k: v.to(device) for k, v in obs.items()}, generator=g)
+        errors = action_errors(pred.cpu().numpy(), action.numpy(), settings.executed_steps)
+        return {f"{probe_name}_{k}": v for k, v in errors.items()}
+
     stop = False
     while not stop:
         for obs, action in loader:
@@ -113,6 +131,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                 losses = []
                 if step % eval_every == 0 or step == steps:
                     row["val_loss"] = val_loss = validate()
+                    row.update(action_error())
                 metrics.write(json.dumps(row) + "\n")
                 metrics.flush()
                 if progress is not None:
@@ -121,14 +140,12 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                 stop = True
                 break
     metrics.close()
-    final_val = validate()
-    ema_policy = DiffusionPolicy(cfg)
-    ema_policy.load_state_dict(policy.state_dict())
-    ema.copy_to(ema_parameters(ema_policy))
-    ckpt = save_checkpoint(out_dir / "latest.ckpt", policy.cpu(), meta, ema_policy.state_dict(), opt)
+    final_val, final_errors = validate(), action_error()  # action_error() leaves the EMA weights in ema_policy
+    ckpt = save_checkpoint(out_dir / "latest.ckpt", policy.cpu(), meta, ema_policy.cpu().state_dict(), opt)
     result = {"checkpoint": str(ckpt), "steps": step, "wall_s": time.perf_counter() - t0, "task": task,
               "train_samples": len(train_set), "val_samples": len(val_set) if val_set else 0,
               "episodes": n_episodes, "val_episodes": n_val, "down_sample_steps": ds,
-              "final_val_loss": final_val, "last_logged_val_loss": val_loss, "device": device}
+              "final_val_loss": final_val, "last_logged_val_loss": val_loss, "final_action_errors": final_errors,
+              "device": device}
     (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
     return result
