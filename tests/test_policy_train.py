@@ -126,6 +126,15 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     obs, _ = ds[10]
     act = policy.predict_action({k: v[None] for k, v in obs.items()}, generator=torch.Generator().manual_seed(0))
     assert act.shape == (1, 16, 10) and torch.isfinite(act).all()
+    # `umi policy eval`: the same open-loop errors, on the same validation episode, from the checkpoint file.
+    ev = umi_cli("policy", "eval", result["checkpoint"], str(path), "--samples", "32", "--json", timeout_s=300)
+    assert ev.returncode == 0, ev.stderr
+    ev = json.loads(ev.stdout.strip().splitlines()[-1])
+    assert ev["episodes"] == [7] and ev["executed_steps"] == 8 and ev["weights"] == "ema"
+    for k in ("pos_err_m", "first_step_pos_err_m", "orn_err_deg", "width_err_m"):  # same samples, noise, weights
+        assert np.isfinite(ev[k]) and ev[k] == pytest.approx(errors[f"val_{k}"], rel=1e-4, abs=1e-7), k
+    worse = umi_cli("policy", "eval", result["checkpoint"], str(path), "--episodes", "9", timeout_s=300)
+    assert worse.returncode != 0 and "the dataset has episodes 0-7" in worse.stderr
     bad = umi_cli("policy", "train", str(tmp_path / "none.zarr.zip"), "--cameras", "", "--device", "cpu",
                   timeout_s=120)
     assert bad.returncode != 0 and "does not exist" in bad.stderr

@@ -21,7 +21,7 @@ import torch
 
 from umi_policy.dataset import LOW_DIM_KEYS, LOW_DIM_SIZES, UmiDataset, fit_normalizer
 from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, ema_parameters, make_ema
-from umi_policy.pose_repr import action_errors
+from umi_policy.evaluate import VAL_FRACTION, probe_batch, sampled_errors, validation_episodes
 from umi_policy.tasks import task as task_settings
 from umi_policy.umi_ckpt import save_checkpoint, umi_config
 from umi_traj.replay_buffer import UMI_FPS, episode_bounds, open_replay_buffer
@@ -35,7 +35,8 @@ def _cosine(step: int, total: int, warmup: int) -> float:
 
 def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", cameras: tuple[str, ...] = ("camera0_rgb",),
           low_dim_keys: tuple[str, ...] = LOW_DIM_KEYS, steps: int = 10000, batch_size: int = 64, lr: float = 3e-4,
-          encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = 0.1, eval_every: int = 500,
+          encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = VAL_FRACTION,
+          eval_every: int = 500,
           log_every: int = 50, device: str = "cpu", seed: int = 0, max_wall_s: float | None = None,
           fps: float = UMI_FPS, model_overrides: dict | None = None, action_rotation: str = "identity",
           num_workers: int = 0, progress=None) -> dict:
@@ -46,8 +47,8 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
         image_px = {int(root["data"][k].shape[1]) for k in cameras} if cameras else {224}
     if len(image_px) != 1:
         raise ValueError(f"the cameras {cameras} have different image sizes {sorted(image_px)}")
-    n_val = min(n_episodes - 1, max(0, round(val_episodes * n_episodes))) if val_episodes else 0
-    val_ids = list(range(n_episodes - n_val, n_episodes))
+    val_ids = validation_episodes(n_episodes, val_episodes)
+    n_val = len(val_ids)
     common = {"image_keys": tuple(cameras), "image_horizon": settings.image_horizon,
               "proprio_horizon": settings.proprio_horizon, "output_steps": settings.output_steps,
               "down_sample_steps": ds, "low_dim_keys": tuple(low_dim_keys)}
@@ -71,8 +72,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     ema_policy.load_state_dict(policy.state_dict())
     ema_policy.to(device).eval()
     probe_set, probe_name = (val_set, "val") if val_set is not None else (train_set, "train")
-    probe = torch.utils.data.default_collate(  # fixed samples spread over the split: comparable across steps
-        [probe_set[int(i)] for i in torch.linspace(0, len(probe_set) - 1, min(batch_size, len(probe_set)))])
+    probe = probe_batch(probe_set, batch_size)
     gen = torch.Generator().manual_seed(seed)
     # Workers decode the JPEG-XL frames (each opens its own store: UmiDataset.__getstate__); on a GPU the
     # images are what a step waits for.
@@ -105,10 +105,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
 
     def action_error() -> dict[str, float]:
         ema.copy_to(ema_parameters(ema_policy))
-        obs, action = probe
-        g = torch.Generator(device=device).manual_seed(1234)
-        pred = ema_policy.predict_action({k: v.to(device) for k, v in obs.items()}, generator=g)
-        errors = action_errors(pred.cpu().numpy(), action.numpy(), settings.executed_steps)
+        errors = sampled_errors(ema_policy, probe, min(settings.executed_steps, cfg.horizon), device)
         return {f"{probe_name}_{k}": v for k, v in errors.items()}
 
     stop = False

@@ -104,6 +104,38 @@ def train(
                       f"{result['final_val_loss']}; checkpoint {result['checkpoint']}")
 
 
+@policy_app.command("eval")
+def eval_open_loop(
+    checkpoint: Annotated[Path, typer.Argument(help="a UMI checkpoint (.ckpt)")],
+    dataset: Annotated[Path, typer.Argument(help="a UMI dataset.zarr.zip")],
+    episodes: Annotated[str, typer.Option(help="'val' (training's validation split), 'all', or e.g. 30-35")] = "val",
+    samples: Annotated[int, typer.Option(min=1, help="samples spread over those episodes")] = 256,
+    ema: Annotated[bool, typer.Option(help="the EMA weights (what a server runs) or the raw ones")] = True,
+    device: Annotated[str, typer.Option(help="cpu or cuda:0")] = "cpu",
+    as_json: JsonOpt = False,
+) -> None:
+    """Open-loop errors of a checkpoint on demonstrations: the chunk it samples from each recorded observation
+    against the demonstrated one, over the steps a server executes (position cm, orientation deg, gripper mm;
+    step 0's position error goes to 0 as the policy learns)."""
+    try:
+        from umi_policy.evaluate import evaluate_checkpoint
+        from umi_policy.umi_ckpt import CheckpointError
+        from umi_traj.replay_buffer import ReplayBufferError
+    except ImportError as exc:
+        fail(f"evaluating a policy needs the policy extra (pip install -e '.[desktop]'): {exc}")
+    try:
+        r = evaluate_checkpoint(checkpoint, dataset, episodes=episodes, samples=samples, ema=ema, device=device)
+    except (CheckpointError, ReplayBufferError, ValueError) as exc:
+        fail(str(exc))
+    if as_json:
+        print(json.dumps(r))
+        return
+    console.print(f"{r['samples']} samples of episodes {r['episodes'][0]}-{r['episodes'][-1]}, {r['executed_steps']} "
+                  f"executed steps, {r['weights']} weights: position {r['pos_err_m'] * 100:.2f} cm (step 0: "
+                  f"{r['first_step_pos_err_m'] * 100:.2f} cm), orientation {r['orn_err_deg']:.2f} deg, gripper "
+                  f"{r['width_err_m'] * 1000:.1f} mm")
+
+
 def _nothing():
     import contextlib
 
