@@ -133,6 +133,7 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     assert ev["episodes"] == [7] and ev["executed_steps"] == 8 and ev["weights"] == "ema"
     for k in ("pos_err_m", "first_step_pos_err_m", "orn_err_deg", "width_err_m"):  # same samples, noise, weights
         assert np.isfinite(ev[k]) and ev[k] == pytest.approx(errors[f"val_{k}"], rel=1e-4, abs=1e-7), k
+    assert ev["hold_pos_err_m"] > 0.0 and ev["hold_orn_err_deg"] > 0.0  # the reaches move and turn
     worse = umi_cli("policy", "eval", result["checkpoint"], str(path), "--episodes", "9", timeout_s=300)
     assert worse.returncode != 0 and "the dataset has episodes 0-7" in worse.stderr
     bad = umi_cli("policy", "train", str(tmp_path / "none.zarr.zip"), "--cameras", "", "--device", "cpu",

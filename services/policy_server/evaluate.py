@@ -68,10 +68,16 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path, *, episodes
                     proprio_horizon=max((h for _, h in pc.low_dim_obs.values()), default=1),
                     output_steps=pc.horizon, down_sample_steps=int(action_meta.get("down_sample_steps", 1)),
                     low_dim_keys=tuple(pc.low_dim_obs), episodes=chosen)
-    errors = sampled_errors(policy, probe_batch(ds, samples), min(steps, pc.horizon), device, seed)
+    batch = probe_batch(ds, samples)
+    steps = min(steps, pc.horizon)
+    errors = sampled_errors(policy, batch, steps, device, seed)
+    # The reference: a "policy" that holds the current pose (each chunk the identity, the gripper as it is).
+    demonstrated = batch[1].numpy()
+    hold = np.broadcast_to(demonstrated[:, :1], demonstrated.shape)
+    baseline = action_errors(hold, demonstrated, steps)
     return {"checkpoint": str(checkpoint), "dataset": str(dataset), "episodes": chosen,
-            "samples": min(samples, len(ds)), "executed_steps": min(steps, pc.horizon),
-            "weights": "ema" if ema else "model", **errors}
+            "samples": len(demonstrated), "executed_steps": steps, "weights": "ema" if ema else "model", **errors,
+            "hold_pos_err_m": baseline["pos_err_m"], "hold_orn_err_deg": baseline["orn_err_deg"]}
 
 
 def _episodes(spec: str, n_episodes: int) -> list[int]:

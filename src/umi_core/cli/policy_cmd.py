@@ -116,7 +116,7 @@ def eval_open_loop(
 ) -> None:
     """Open-loop errors of a checkpoint on demonstrations: the chunk it samples from each recorded observation
     against the demonstrated one, over the steps a server executes (position cm, orientation deg, gripper mm;
-    step 0's position error goes to 0 as the policy learns)."""
+    step 0's position error goes to 0 as the policy learns), beside the errors of holding the current pose."""
     try:
         from umi_policy.evaluate import evaluate_checkpoint
         from umi_policy.umi_ckpt import CheckpointError
@@ -133,7 +133,8 @@ def eval_open_loop(
     console.print(f"{r['samples']} samples of episodes {r['episodes'][0]}-{r['episodes'][-1]}, {r['executed_steps']} "
                   f"executed steps, {r['weights']} weights: position {r['pos_err_m'] * 100:.2f} cm (step 0: "
                   f"{r['first_step_pos_err_m'] * 100:.2f} cm), orientation {r['orn_err_deg']:.2f} deg, gripper "
-                  f"{r['width_err_m'] * 1000:.1f} mm")
+                  f"{r['width_err_m'] * 1000:.1f} mm; holding the pose instead: {r['hold_pos_err_m'] * 100:.2f} cm, "
+                  f"{r['hold_orn_err_deg']:.2f} deg")
 
 
 def _nothing():
