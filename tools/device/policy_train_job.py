@@ -8,7 +8,9 @@
     umi policy train demos.zarr.zip -o run --task toss --encoder resnet18 --device cuda:0 --minutes 5 --workers 12
 
 writes $OUT/policy_train.json (the demos' size and rendering time, the training result, the loss curve) and
-$OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB). Rendering needs EGL
+$OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB); `--return-checkpoint`
+brings a serving copy back (EMA weights in fp16, in parts of 15 MiB: `cat policy.ckpt.* > policy.ckpt`; the
+CPU-trained blind toss checkpoint went from 74 MB to 9.4 MB and `umi policy eval` read the same errors from it). Rendering needs EGL
 there: the job tries it first and says so if it does not work (it did not on 2026-12-13); `--demos PATH` trains
 on a dataset carried there instead (the image size is the dataset's). Rendered here for that:
     umi policy demos -o .dev/demos/toss96_36.zarr.zip --kind toss --count 36 --image-px 96 --workers 2
@@ -36,6 +38,30 @@ from pathlib import Path
 
 from egl import egl_renders  # tools/device/egl.py, beside this script
 
+PART_BYTES = 15 * 2**20  # a file back from the machine may have 16 MiB
+
+
+def return_checkpoint(ckpt_path: Path, out: Path) -> dict:
+    """A serving copy of a training checkpoint, small enough to come back: the EMA weights only (under both of
+    UMI's names, stored once), floating tensors in fp16 except the normaliser's, no optimiser; split in parts."""
+    import torch
+
+    payload = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    ema = payload["state_dicts"]["ema_model"]
+    slim = {k: v.half() if v.is_floating_point() and not k.startswith("normalizer.") else v for k, v in ema.items()}
+    payload["state_dicts"] = {"model": slim, "ema_model": slim}
+    whole = out / "policy.ckpt.whole"
+    torch.save(payload, whole)
+    data = whole.read_bytes()
+    whole.unlink()
+    parts = []
+    for k in range(0, len(data), PART_BYTES):
+        part = out / f"policy.ckpt.{k // PART_BYTES:03d}"
+        part.write_bytes(data[k:k + PART_BYTES])
+        parts.append(part.name)
+    return {"bytes": len(data), "parts": parts, "weights": "ema, fp16 (normaliser fp32)"}
+
+
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
     p.add_argument("--kind", default="toss")
@@ -48,6 +74,11 @@ if __name__ == "__main__":
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--render-workers", type=int, default=14)
     p.add_argument("--load-workers", type=int, default=12)
+    p.add_argument("--down-dims", default="256,512,1024", help="the U-Net's channels per level (UMI's default)")
+    p.add_argument("--return-checkpoint", action="store_true",
+                   help="also write the EMA weights in fp16 (the normaliser in fp32) to $OUT as policy.ckpt.000, "
+                        ".001, ... (parts under the 16 MiB a returned file may have); here: cat policy.ckpt.* > "
+                        "policy.ckpt")
     p.add_argument("--demos", type=Path, help="a dataset.zarr.zip carried there (e.g. rendered on the CPU VM "
                                                "with umi policy demos): no rendering on that machine")
     args = p.parse_args()
@@ -92,9 +123,13 @@ if __name__ == "__main__":
     run = work / "run"
     result["train"] = train(demos, run, task=args.task, cameras=("camera0_rgb",), steps=args.steps,
                             batch_size=args.batch_size, device="cuda:0", max_wall_s=args.minutes * 60,
-                            model_overrides={"encoder": args.encoder}, num_workers=args.load_workers)
+                            model_overrides={"encoder": args.encoder,
+                                             "down_dims": tuple(int(d) for d in args.down_dims.split(","))},
+                            num_workers=args.load_workers)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     result["curve"] = {"first": rows[0], "last": rows[-1], "steps_per_s": rows[-1]["step"] / rows[-1]["wall_s"]}
     (out / "metrics.jsonl").write_text((run / "metrics.jsonl").read_text())
+    if args.return_checkpoint:
+        result["returned_checkpoint"] = return_checkpoint(Path(result["train"]["checkpoint"]), out)
     save()
     print(json.dumps({k: result[k] for k in ("train", "curve")}), flush=True)
