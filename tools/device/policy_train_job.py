@@ -10,8 +10,8 @@
 writes $OUT/policy_train.json (the demos' size and rendering time, the training result, the loss curve) and
 $OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB); `--return-checkpoint`
 brings a serving copy back (EMA weights in fp16, in parts of 15 MiB: `cat policy.ckpt.* > policy.ckpt`; the
-CPU-trained blind toss checkpoint went from 74 MB to 9.4 MB and `umi policy eval` read the same errors from it). Rendering needs EGL
-there: the job tries it first and says so if it does not work (it did not on 2026-12-13); `--demos PATH` trains
+CPU-trained blind toss checkpoint went from 74 MB to 9.4 MB and `umi policy eval` read the same errors from it).
+Rendering needs EGL there: the job tries it first and says so if it does not work (it did not on 2026-12-13); `--demos PATH` trains
 on a dataset carried there instead (the image size is the dataset's). Rendered here for that:
     umi policy demos -o .dev/demos/toss96_36.zarr.zip --kind toss --count 36 --image-px 96 --workers 2
 (56 MiB: under a call's 64 MiB carry; .dev/ is git-ignored), carried in a call of its own before the bundle's:
@@ -100,13 +100,14 @@ if __name__ == "__main__":
         result["error"] = f"MuJoCo cannot render with EGL on this machine: {why}"
         save()
         raise SystemExit(result["error"])
-    os.environ["MUJOCO_GL"] = "egl"  # tools/device/setup.sh says glfw for the training jobs, which render nothing
-
-    from umi_policy.sim_demos import generate_demos
-
     demos = args.demos or work / f"{args.kind}_{args.count}_{args.image_px}px.zarr.zip"
     t = time.perf_counter()
     if not demos.exists():
+        # Only for rendering: MuJoCo opens its GL backend at import (tools/device/setup.sh says glfw for the
+        # training jobs, which render nothing), and a carried dataset needs no MuJoCo at all.
+        os.environ["MUJOCO_GL"] = "egl"
+        from umi_policy.sim_demos import generate_demos
+
         generate_demos(args.kind, args.count, demos, image_px=args.image_px, workers=args.render_workers)
     result["demos"] = {"path": str(demos), "bytes": demos.stat().st_size, "carried": args.demos is not None}
     if args.demos is None:
