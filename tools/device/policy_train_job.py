@@ -11,8 +11,8 @@ writes $OUT/policy_train.json (the demos' size and rendering time, the training 
 $OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB); `--return-checkpoint`
 brings a serving copy back (EMA weights in fp16, in parts of 15 MiB: `cat policy.ckpt.* > policy.ckpt`; the
 CPU-trained blind toss checkpoint went from 74 MB to 9.4 MB and `umi policy eval` read the same errors from it).
-Rendering needs EGL there: the job tries it first and says so if it does not work (it did not on 2026-12-13); `--demos PATH` trains
-on a dataset carried there instead (the image size is the dataset's). Rendered here for that:
+Rendering needs EGL there: the job tries it first and says so if it does not work (it did not on 2026-12-13);
+`--demos PATH` trains on a dataset carried there instead (the image size is the dataset's). Rendered here for that:
     umi policy demos -o .dev/demos/toss96_36.zarr.zip --kind toss --count 36 --image-px 96 --workers 2
 (56 MiB: under a call's 64 MiB carry; .dev/ is git-ignored), carried in a call of its own before the bundle's:
     carry [".dev/demos"]:  mkdir -p /tmp/demos && cp .dev/demos/*.zarr.zip /tmp/demos/
