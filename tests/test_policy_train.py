@@ -220,3 +220,34 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
     assert frames.std() > 5.0  # not a blank image
     bad = umi_cli("policy", "demos", "-o", str(tmp_path / "x.zarr.zip"), "--kind", "dance", timeout_s=120)
     assert bad.returncode != 0 and "unknown kind" in bad.stderr
+
+
+RENDER_BOTH = """
+import mujoco, numpy as np
+from umi_policy.sim_demos import DemoRenderer, TASK_ORIGIN_IN_WORLD_M
+r = DemoRenderer(64)
+robot = r.robot
+d = mujoco.MjData(robot.mj)
+d.qpos[:] = robot.home_qpos
+mujoco.mj_forward(robot.mj, d)
+live = mujoco.Renderer(robot.mj, 64, 64)
+live.update_scene(d, camera=robot.spec.camera.name)
+tcp = np.eye(4)
+tcp[:3, :3] = d.site_xmat[robot.tcp_site_id].reshape(3, 3)
+tcp[:3, 3] = d.site_xpos[robot.tcp_site_id] - TASK_ORIGIN_IN_WORLD_M
+print(np.abs(live.render().astype(float) - r.render(tcp).astype(float)).mean())
+"""
+
+
+def test_demonstrations_see_the_gripper_as_the_wrist_camera_does():
+    """At the standing robot's TCP, a demonstration frame is the simulator's wrist-camera frame: the same camera,
+    the gripper in view (the rest of the robot hidden is out of this view anyway). Run in a process of its own:
+    MuJoCo picks its GL backend at import."""
+    import os
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", RENDER_BOTH], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "MUJOCO_GL": "egl"})
+    assert out.returncode == 0, out.stderr
+    assert float(out.stdout.strip().splitlines()[-1]) < 1.0  # mean abs difference, 0-255 levels

@@ -1,11 +1,12 @@
 """Simulated demonstrations in UMI's dataset format: scripted motions, seen from the wrist camera in our scene.
 
 A UMI demonstration is a hand-held gripper with a camera moving through a scene; so is this: each episode is
-a trajectory of ``umi traj generate`` (toss, pick, push, reorient), played by a free camera placed where the
-robot's wrist camera would be for that TCP pose (the fixed TCP -> camera transform of the robot model), in the
-simulator's scene (floor, table, cup; the robot is not drawn), sampled at UMI's 59.94 fps and
-rendered headless. It is written with umi_traj.replay_buffer as UMI lays a dataset out: TCP pose (position,
-rotation vector) in the task frame, gripper width, start and end poses, JPEG-XL frames.
+a trajectory of ``umi traj generate`` (toss, pick, push, reorient), seen by the robot's own wrist camera with the
+robot moved rigidly so that its TCP follows the motion, in the simulator's scene (floor, table), sampled at
+UMI's 59.94 fps and rendered headless. Of the robot only the camera's link and what hangs on it are drawn (the
+gripper in the corner of the view, as a UMI GoPro sees its fingers and as the wrist camera sees them in the
+loop); the rest of it is hidden. It is written with umi_traj.replay_buffer as UMI lays a dataset out: TCP pose
+(position, rotation vector) in the task frame, gripper width, start and end poses, JPEG-XL frames.
 
 Placement: the trajectories' frame is the training's (the robot's base starts 0.5 m behind its origin,
 umi_wbc.train.config.EnvConfig.base_start_m), so in the scene, where the robot stands at the origin, the task
@@ -28,58 +29,67 @@ from umi_traj.replay_buffer import UMI_FPS, ReplayBufferWriter, encode_frames
 from umi_traj.rotations import quat_from_matrix, quat_to_rotvec
 from umi_traj.trajset import resample
 
-CAMERA_BODY = "umi_demo_camera"
+HIDDEN_GROUP = 5  # a geom group the default visual options do not draw
 TASK_ORIGIN_IN_WORLD_M = np.array([0.5, 0.0, 0.0])  # = -EnvConfig.base_start_m in x: robot at the world origin
 
 
+def _subtree(body) -> list:
+    """An MjSpec body and all its descendants."""
+    out = [body]
+    for child in body.bodies:
+        out += _subtree(child)
+    return out
+
+
 class DemoRenderer:
-    """The scene with one more, free camera (a mocap body) with the wrist camera's optics."""
+    """The scene seen by the robot's own wrist camera, with the robot moved rigidly (the arm at its home pose) so
+    that its TCP is at the demonstration's pose, and every robot geom hidden except those of the camera's link
+    and below: the gripper in view as a UMI GoPro sees its fingers (and as the wrist camera sees them in the
+    loop), no robot otherwise."""
 
     def __init__(self, image_px: int):
         import mujoco
 
         robot = RobotModel()
-        cam = robot.mj.camera(robot.spec.camera.name)
+        self.robot = robot
         spec = mujoco.MjSpec.from_file(str(robot.spec.scene_path))
-        body = spec.worldbody.add_body(name=CAMERA_BODY, mocap=True)
-        body.add_camera(name=CAMERA_BODY, fovy=float(cam.fovy[0]))
+        m = robot.mj
+        base = m.body(m.jnt_bodyid[0]).name  # the floating base: its subtree is the robot
+        camera_link = m.body(m.cam_bodyid[robot.camera_id]).name
+        shown = {b.name for b in _subtree(spec.body(camera_link))}
+        for body in _subtree(spec.body(base)):
+            if body.name not in shown:
+                for geom in body.geoms:
+                    geom.group = HIDDEN_GROUP
         self.mj = spec.compile()
         self.data = mujoco.MjData(self.mj)
-        # The home pose: where the wrist camera is relative to the TCP (both on the arm's last link).
-        home = mujoco.MjData(robot.mj)
-        home.qpos[:] = robot.home_qpos
-        mujoco.mj_kinematics(robot.mj, home)
-        mujoco.mj_camlight(robot.mj, home)  # camera poses are computed here, not by mj_kinematics
-        tcp = np.eye(4)
-        tcp[:3, :3] = home.site_xmat[robot.tcp_site_id].reshape(3, 3)
-        tcp[:3, 3] = home.site_xpos[robot.tcp_site_id]
-        camera = np.eye(4)
-        camera[:3, :3] = home.cam_xmat[robot.camera_id].reshape(3, 3)
-        camera[:3, 3] = home.cam_xpos[robot.camera_id]
-        self.tcp_to_camera = np.linalg.inv(tcp) @ camera
-        self.data.qpos[:] = robot.home_qpos  # the mocap camera adds no degrees of freedom
-        self._mocap = self.mj.body(CAMERA_BODY).mocapid[0]
+        self.data.qpos[:] = robot.home_qpos
+        mujoco.mj_kinematics(self.mj, self.data)
+        # The home pose: the TCP and the base in the world; the robot is then moved as one rigid body.
+        self._base_home = np.eye(4)
+        self._base_home[:3, :3] = self.data.xmat[m.jnt_bodyid[0]].reshape(3, 3)
+        self._base_home[:3, 3] = self.data.xpos[m.jnt_bodyid[0]]
+        tcp_home = np.eye(4)
+        tcp_home[:3, :3] = self.data.site_xmat[robot.tcp_site_id].reshape(3, 3)
+        tcp_home[:3, 3] = self.data.site_xpos[robot.tcp_site_id]
+        self._tcp_to_base = np.linalg.inv(tcp_home) @ self._base_home
         vis = self.mj.vis.global_
         if image_px > min(vis.offwidth, vis.offheight):
             raise ValueError(f"image size {image_px} px exceeds the scene's offscreen buffer "
                              f"{vis.offwidth}x{vis.offheight}")
         self.renderer = mujoco.Renderer(self.mj, image_px, image_px)
-        # A UMI demonstration has no robot in it: the robot's geoms (visual group 1, collision group 2) are not
-        # drawn, the scene's (group 0) are.
-        self.scene_option = mujoco.MjvOption()
-        self.scene_option.geomgroup[1] = self.scene_option.geomgroup[2] = 0
 
     def render(self, tcp_in_task: np.ndarray) -> np.ndarray:
         import mujoco
 
         world = tcp_in_task.copy()
         world[:3, 3] += TASK_ORIGIN_IN_WORLD_M
-        cam = world @ self.tcp_to_camera
-        self.data.mocap_pos[self._mocap] = cam[:3, 3]
-        self.data.mocap_quat[self._mocap] = quat_from_matrix(cam[:3, :3])
+        base = world @ self._tcp_to_base
+        self.data.qpos[:3] = base[:3, 3]  # the free joint: position, then orientation (w, x, y, z)
+        self.data.qpos[3:7] = quat_from_matrix(base[:3, :3])
         mujoco.mj_kinematics(self.mj, self.data)
         mujoco.mj_camlight(self.mj, self.data)
-        self.renderer.update_scene(self.data, camera=CAMERA_BODY, scene_option=self.scene_option)
+        self.renderer.update_scene(self.data, camera=self.robot.spec.camera.name)
         return self.renderer.render().copy()
 
     def close(self) -> None:
