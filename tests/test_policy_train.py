@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from umi_policy.dataset import UmiDataset
+from umi_policy.pose_repr import pose_from_quat, pose_from_rotvec, relative
 from umi_policy.umi_ckpt import load_policy, read_checkpoint
 from umi_traj.replay_buffer import write_replay_buffer
 from umi_traj.rotations import quat_from_rotvec, quat_to_matrix
@@ -211,8 +212,13 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
     assert all(np.array_equal(par[k], data[k]) for k in data)
     n = int(np.floor(2.0 * UMI_FPS)) + 1
     assert list(ends) == [n, 2 * n] and data["camera0_rgb"].shape == (2 * n, 32, 32, 3)
+    # Each motion relative to its start, played from the standing robot's TCP (both episodes start there).
     ts = generate("pick", count=2, seed=0, duration_s=2.0)
-    assert np.allclose(data["robot0_eef_pos"][:n], ts.sample(0, np.arange(n) / UMI_FPS).pos_m, atol=1e-6)
+    g = ts.sample(0, np.arange(n) / UMI_FPS)
+    played = pose_from_rotvec(data["robot0_eef_pos"][:n], data["robot0_eef_rot_axis_angle"][:n])
+    generated = pose_from_quat(g.pos_m, g.quat_wxyz)
+    assert np.allclose(relative(played[0], played), relative(generated[0], generated), atol=1e-5)
+    assert np.allclose(data["robot0_eef_pos"][0], data["robot0_eef_pos"][n], atol=1e-9)
     assert np.allclose(data["robot0_demo_start_pose"][n:, :3], data["robot0_eef_pos"][n], atol=1e-6)
     # The camera moves with the gripper: the views change along the demonstration and differ from the start.
     frames = data["camera0_rgb"][:n].astype(np.float32)
@@ -224,7 +230,7 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
 
 RENDER_BOTH = """
 import mujoco, numpy as np
-from umi_policy.sim_demos import DemoRenderer, TASK_ORIGIN_IN_WORLD_M
+from umi_policy.sim_demos import DemoRenderer
 r = DemoRenderer(64)
 robot = r.robot
 d = mujoco.MjData(robot.mj)
@@ -234,7 +240,7 @@ live = mujoco.Renderer(robot.mj, 64, 64)
 live.update_scene(d, camera=robot.spec.camera.name)
 tcp = np.eye(4)
 tcp[:3, :3] = d.site_xmat[robot.tcp_site_id].reshape(3, 3)
-tcp[:3, 3] = d.site_xpos[robot.tcp_site_id] - TASK_ORIGIN_IN_WORLD_M
+tcp[:3, 3] = d.site_xpos[robot.tcp_site_id]
 print(np.abs(live.render().astype(float) - r.render(tcp).astype(float)).mean())
 """
 

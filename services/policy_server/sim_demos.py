@@ -8,9 +8,10 @@ gripper in the corner of the view, as a UMI GoPro sees its fingers and as the wr
 loop); the rest of it is hidden. It is written with umi_traj.replay_buffer as UMI lays a dataset out: TCP pose
 (position, rotation vector) in the task frame, gripper width, start and end poses, JPEG-XL frames.
 
-Placement: the trajectories' frame is the training's (the robot's base starts 0.5 m behind its origin,
-umi_wbc.train.config.EnvConfig.base_start_m), so in the scene, where the robot stands at the origin, the task
-frame sits at base_start's offset ahead of it.
+Placement: each motion is played relative to its start from the TCP pose of the robot standing on the
+simulator's floor (standing_tcp_in_world), as the replay policy plays it in the loop relative to the current
+TCP, and recorded in the world frame, which is the task frame of sim-in-the-loop (sim odometry): a policy
+trained on them starts from the view the robot has when it starts tracking.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from umi_policy.pose_repr import pose_from_quat
+from umi_policy.pose_repr import pose_from_quat, relative
 from umi_sim.model import RobotModel  # first: umi_sim chooses headless EGL before MuJoCo is imported
 from umi_traj.generators import generate
 from umi_traj.replay_buffer import UMI_FPS, ReplayBufferWriter, encode_frames
@@ -30,7 +31,25 @@ from umi_traj.rotations import quat_from_matrix, quat_to_rotvec
 from umi_traj.trajset import resample
 
 HIDDEN_GROUP = 5  # a geom group the default visual options do not draw
-TASK_ORIGIN_IN_WORLD_M = np.array([0.5, 0.0, 0.0])  # = -EnvConfig.base_start_m in x: robot at the world origin
+STAND_S = 2.0  # simulated standing before the standing TCP pose is read (the base settles in ~1 s)
+
+
+def standing_tcp_in_world(robot: RobotModel) -> np.ndarray:
+    """Where the TCP is (4x4, world) when the robot stands at its default pose on the simulator's floor, as
+    the sim-in-the-loop robot stands before it tracks (there the task frame is the world: sim odometry)."""
+    import mujoco
+
+    from umi_sim.backend import make_backend
+
+    sim = make_backend("mujoco", robot)  # PD towards the default pose from reset on
+    sim.step(round(STAND_S / sim.dt_s))
+    data = mujoco.MjData(robot.mj)
+    data.qpos[:] = sim.qpos(0)
+    mujoco.mj_kinematics(robot.mj, data)
+    tcp = np.eye(4)
+    tcp[:3, :3] = data.site_xmat[robot.tcp_site_id].reshape(3, 3)
+    tcp[:3, 3] = data.site_xpos[robot.tcp_site_id]
+    return tcp
 
 
 def _subtree(body) -> list:
@@ -73,18 +92,17 @@ class DemoRenderer:
         tcp_home[:3, :3] = self.data.site_xmat[robot.tcp_site_id].reshape(3, 3)
         tcp_home[:3, 3] = self.data.site_xpos[robot.tcp_site_id]
         self._tcp_to_base = np.linalg.inv(tcp_home) @ self._base_home
+        self.stand_tcp = standing_tcp_in_world(robot)
         vis = self.mj.vis.global_
         if image_px > min(vis.offwidth, vis.offheight):
             raise ValueError(f"image size {image_px} px exceeds the scene's offscreen buffer "
                              f"{vis.offwidth}x{vis.offheight}")
         self.renderer = mujoco.Renderer(self.mj, image_px, image_px)
 
-    def render(self, tcp_in_task: np.ndarray) -> np.ndarray:
+    def render(self, tcp_in_world: np.ndarray) -> np.ndarray:
         import mujoco
 
-        world = tcp_in_task.copy()
-        world[:3, 3] += TASK_ORIGIN_IN_WORLD_M
-        base = world @ self._tcp_to_base
+        base = tcp_in_world @ self._tcp_to_base
         self.data.qpos[:3] = base[:3, 3]  # the free joint: position, then orientation (w, x, y, z)
         self.data.qpos[3:7] = quat_from_matrix(base[:3, :3])
         mujoco.mj_kinematics(self.mj, self.data)
@@ -110,13 +128,17 @@ def _episode(job: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]) 
     time_s, pos_m, quat_wxyz, width_m, fps = job
     t = np.arange(int(np.floor(time_s[-1] * fps)) + 1) / fps
     s = resample(time_s, pos_m, quat_wxyz, width_m, t)
-    poses = pose_from_quat(s.pos_m, s.quat_wxyz)
+    # The motion relative to its start, played from the standing robot's TCP: as the replay policy plays it in
+    # the loop (relative to the current TCP), so the demonstrations begin with the view the robot has there.
+    poses = _worker_renderer.stand_tcp @ relative(pose_from_quat(s.pos_m[0], s.quat_wxyz[0]),
+                                                  pose_from_quat(s.pos_m, s.quat_wxyz))
     frames = encode_frames(np.stack([_worker_renderer.render(p) for p in poses]))
+    pos = poses[:, :3, 3]
     rotvec = quat_to_rotvec(quat_from_matrix(poses[:, :3, :3]))
-    start = np.concatenate((s.pos_m[0], rotvec[0]))
-    end = np.concatenate((s.pos_m[-1], rotvec[-1]))
+    start = np.concatenate((pos[0], rotvec[0]))
+    end = np.concatenate((pos[-1], rotvec[-1]))
     n = len(t)
-    return {"robot0_eef_pos": s.pos_m, "robot0_eef_rot_axis_angle": rotvec,
+    return {"robot0_eef_pos": pos, "robot0_eef_rot_axis_angle": rotvec,
             "robot0_gripper_width": s.gripper_width_m[:, None],
             "robot0_demo_start_pose": np.repeat(start[None], n, 0),
             "robot0_demo_end_pose": np.repeat(end[None], n, 0), "camera0_rgb": frames}
