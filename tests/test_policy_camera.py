@@ -1,7 +1,7 @@
-"""The camera encoder of the diffusion policy (issue 6, items 1, 2 and 4): a timm backbone with random weights,
-small enough for a test. These tests run where timm imports: the GPU machine and a desktop install. On our CPU
-CI machines timm cannot import (their package mirror holds torchvision only as CUDA builds: see
-tests/test_policy_model.py), so they are skipped there, with that reason.
+"""The camera encoder of the diffusion policy (issue 6, items 1, 2 and 4), with random weights, small enough for
+a test: the built-in small CNN everywhere, and a timm backbone where timm imports (the GPU machine, a desktop
+install). On our CPU CI machines timm cannot import (their package mirror holds torchvision only as CUDA builds:
+see tests/test_policy_model.py), so the timm cases are skipped there, with that reason.
 
 On the GPU machine: ``python -m pytest -q tests/test_policy_camera.py`` (tools/device/policy_job.py's docstring
 says how to install what it needs)."""
@@ -11,18 +11,23 @@ from __future__ import annotations
 import pytest
 import torch
 
-try:  # timm's import can fail with an ImportError or, under a mismatched torchvision, a RuntimeError
-    import timm  # noqa: F401
-except Exception as exc:  # noqa: BLE001
-    pytest.skip(f"timm does not import here ({type(exc).__name__}: {exc})", allow_module_level=True)
-
 from umi_policy.bench import example_obs, random_policy
-from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, PolicyConfigError
+from umi_policy.diffusion import SMALL_CNN, DiffusionPolicy, PolicyConfig, PolicyConfigError
 from umi_policy.fast import Sampler
 from umi_policy.umi_ckpt import load_policy, read_checkpoint, save_checkpoint, umi_config
 
+try:  # timm's import can fail with an ImportError or, under a mismatched torchvision, a RuntimeError
+    import timm
+    NO_TIMM = None
+except Exception as exc:  # noqa: BLE001
+    timm, NO_TIMM = None, f"timm does not import here ({type(exc).__name__}: {exc})"
+needs_timm = pytest.mark.skipif(NO_TIMM is not None, reason=NO_TIMM or "")
+
+
 DEVICE = "cuda:0" if torch.cuda.is_available() else "cpu"
 ENCODER = "resnet18"  # a CNN: the spatial-mean feature; the ViT (CLS token) path is the bench's
+# (encoder, its feature size): the built-in one runs everywhere, timm's where it imports.
+ENCODERS = [pytest.param((SMALL_CNN, 256), id=SMALL_CNN), pytest.param((ENCODER, 512), id=ENCODER, marks=needs_timm)]
 
 
 def camera_policy(encoder: str = ENCODER, px: int = 96, **kw) -> DiffusionPolicy:
@@ -31,9 +36,11 @@ def camera_policy(encoder: str = ENCODER, px: int = 96, **kw) -> DiffusionPolicy
     return random_policy(cfg).to(DEVICE)
 
 
-def test_the_image_feature_conditions_the_actions():
-    policy = camera_policy().eval()
-    assert policy.obs_encoder.image_feature_dim == 512  # resnet18's last stage, spatially averaged
+@pytest.mark.parametrize("encoder", ENCODERS)
+def test_the_image_feature_conditions_the_actions(encoder):
+    name, feature_dim = encoder
+    policy = camera_policy(name).eval()
+    assert policy.obs_encoder.image_feature_dim == feature_dim  # the last stage's channels, spatially averaged
     obs = example_obs(policy)
     a = policy.predict_action(obs, generator=torch.Generator(DEVICE).manual_seed(3))
     obs["camera0_rgb"] = torch.rand_like(obs["camera0_rgb"])
@@ -42,8 +49,9 @@ def test_the_image_feature_conditions_the_actions():
     assert (a - b).abs().max() > 1e-4  # another image, another action (same noise)
 
 
-def test_training_through_the_encoder_lowers_the_loss():
-    policy = camera_policy().train()
+@pytest.mark.parametrize("encoder", ENCODERS)
+def test_training_through_the_encoder_lowers_the_loss(encoder):
+    policy = camera_policy(encoder[0]).train()
     g = torch.Generator(DEVICE).manual_seed(1)
     obs = {k: v.repeat(8, *([1] * (v.dim() - 1))) for k, v in example_obs(policy).items()}
     obs["camera0_rgb"] = torch.rand(obs["camera0_rgb"].shape, generator=g, device=DEVICE)
@@ -64,12 +72,13 @@ def test_training_through_the_encoder_lowers_the_loss():
     assert not torch.equal(encoder_before, next(policy.obs_encoder.parameters()))  # the encoder is trained too
 
 
-def test_a_umi_checkpoint_with_a_camera_round_trips(tmp_path):
-    policy = camera_policy().eval()
+@pytest.mark.parametrize("encoder", ENCODERS)
+def test_a_umi_checkpoint_with_a_camera_round_trips(tmp_path, encoder):
+    policy = camera_policy(encoder[0]).eval()
     cfg = umi_config(policy.cfg, down_sample_steps=5, task="toss", executed_steps=8, frequency_hz=12.0)
     path = save_checkpoint(tmp_path / "camera.ckpt", policy.cpu(), cfg)
     ckpt = read_checkpoint(path)
-    assert ckpt.policy_cfg.rgb_keys == ("camera0_rgb",) and ckpt.policy_cfg.encoder == ENCODER
+    assert ckpt.policy_cfg.rgb_keys == ("camera0_rgb",) and ckpt.policy_cfg.encoder == encoder[0]
     assert ckpt.policy_cfg.image_size_px == 96
     assert any(k.startswith("obs_encoder.key_model_map.camera0_rgb.") for k in ckpt.state_dicts["model"])
     loaded = load_policy(path, ema=False).to(DEVICE).eval()
@@ -81,6 +90,7 @@ def test_a_umi_checkpoint_with_a_camera_round_trips(tmp_path):
     assert torch.allclose(out, ref, atol=1e-5)
 
 
+@needs_timm
 def test_pretrained_encoder_weights_come_from_a_local_file_only(tmp_path):
     missing = tmp_path / "resnet18.safetensors"
     with pytest.raises(PolicyConfigError, match=r"resnet18\.safetensors.*not on disk.*nothing is downloaded"):
@@ -94,8 +104,9 @@ def test_pretrained_encoder_weights_come_from_a_local_file_only(tmp_path):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="a CUDA graph needs a GPU")
-def test_the_cuda_graph_replays_the_eager_sampler():
-    policy = camera_policy().eval()
+@pytest.mark.parametrize("encoder", ENCODERS)
+def test_the_cuda_graph_replays_the_eager_sampler(encoder):
+    policy = camera_policy(encoder[0]).eval()
     obs = example_obs(policy)
     eager, graph = Sampler(policy, obs), Sampler(policy, obs, graph=True)
     for k in range(3):  # new observations each time: the graph reads them from its static inputs

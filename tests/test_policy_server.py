@@ -2,8 +2,9 @@
 checkpoint trained by `umi policy train`, turns ee/state into absolute-time ee/trajectory chunks at the task's
 rate, announces itself (policy/info, liveliness) and stops sending when its input goes stale.
 
-A low-dim-only policy (the camera encoder needs timm, which this machine cannot import: see
-tests/test_policy_model.py), trained for a few steps on scripted reaches."""
+Policies trained for a few steps on scripted reaches: a low-dim-only one, and one with a camera on the built-in
+small CNN encoder (timm's encoders cannot import on this machine: see tests/test_policy_model.py), which is
+served from JPEG frames on camera/wrist."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from umi_core import msgs
 from umi_core.bus import Bus
 from umi_core.streams import POLICY_TOKEN
 from umi_policy.bench import server_process
+from umi_policy.diffusion import SMALL_CNN
 from umi_policy.train import train
 from umi_traj.replay_buffer import write_replay_buffer
 
@@ -42,6 +44,15 @@ def server(checkpoint, tmp_path):
     with server_process(tmp_path, {"checkpoint": str(checkpoint), "device": "cpu"}, logs) as (bus, proc):
         yield bus, proc
     sys.stderr.write("".join(logs))  # pytest shows the server's log for a failed test
+
+
+@pytest.fixture(scope="module")
+def camera_checkpoint(tmp_path_factory):
+    d = tmp_path_factory.mktemp("camera_policy")
+    write_replay_buffer(d / "reach.zarr.zip", reach_episodes())  # with 16 px random frames
+    r = train(d / "reach.zarr.zip", d / "run", task="cup", cameras=("camera0_rgb",), steps=20, batch_size=16,
+              lr=1e-3, device="cpu", model_overrides={"down_dims": (32, 64), "encoder": SMALL_CNN})
+    return r["checkpoint"]
 
 
 class EEPublisher:
@@ -110,3 +121,45 @@ def test_server_publishes_timed_chunks_announces_itself_and_stops_on_stale_input
     tokens = list(bus.session.liveliness().get(POLICY_TOKEN.format(name="*"), timeout=2.0))
     assert any(str(r.ok.key_expr) == POLICY_TOKEN.format(name="policy") for r in tokens if r.ok is not None)
     assert proc.poll() is None
+
+
+def test_a_camera_policy_is_served_from_wrist_frames(camera_checkpoint, tmp_path):
+    """No chunk without camera frames; chunks once JPEG frames come (32 px, resized to the policy's 16 px); an
+    undecodable frame is counted, and serving goes on."""
+    import cv2
+
+    logs: list[str] = []
+    statuses: list[msgs.ServiceStatus] = []
+    chunks: list[msgs.EETrajectory] = []
+    with server_process(tmp_path, {"checkpoint": str(camera_checkpoint), "device": "cpu"}, logs) as (bus, proc):
+        bus.subscriber("ee/trajectory", chunks.append)
+        bus.subscriber("svc/status", statuses.append, name="policy")
+        cam = bus.publisher("camera/wrist")
+        ee = EEPublisher(bus)
+        rng = np.random.default_rng(0)
+
+        def metric(name: str) -> float:
+            return statuses[-1].metrics.get(name, 0.0) if statuses else 0.0
+
+        try:
+            wait_for(lambda: metric("skipped_no_input") >= 3, 90.0, what="the server waiting for frames")
+            assert not chunks  # ee/state alone is not an observation of a camera policy
+            cam.publish(msgs.CompressedImage(format="jpeg", data=b"not a jpeg", width_px=32, height_px=32))
+            wait_for(lambda: metric("bad_frames") >= 1, 10.0, what="the undecodable frame counted")
+            assert not chunks
+            deadline = time.monotonic() + 60.0
+            while len(chunks) < 3 and time.monotonic() < deadline:
+                ok, jpeg = cv2.imencode(".jpg", rng.integers(0, 255, (32, 32, 3), dtype=np.uint8))
+                cam.publish(msgs.CompressedImage(format="jpeg", data=jpeg.tobytes(), width_px=32, height_px=32))
+                time.sleep(1 / 15)
+            wait_for(lambda: metric("inferences") >= 3, 10.0, what="the inferences counted")
+        finally:
+            ee.stop()
+        sys.stderr.write("".join(logs))
+        assert len(chunks) >= 3 and proc.poll() is None
+        for m in chunks:
+            pos = np.array([[w.tcp_in_task.position_m.x, w.tcp_in_task.position_m.y, w.tcp_in_task.position_m.z]
+                            for w in m.waypoints])
+            # Relative to the TCP (identity orientation: offsets in the task frame), within the demonstrated range:
+            # the reaches span +-0.2 m per axis, so +-0.4 m relative (DDIM clips to the normaliser's range).
+            assert np.isfinite(pos).all() and np.abs(pos - P0).max() < 0.41

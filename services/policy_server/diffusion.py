@@ -10,6 +10,10 @@ token; a CNN's spatial mean) over its frames, then each low-dim key flattened ov
 
 Weights are never downloaded: ``encoder_weights`` is a local file (timm's safetensors or a state dict) or None
 (random initialisation, e.g. for tests and for loading a full checkpoint).
+
+Besides timm's models, one encoder is built in: ``small_cnn`` (SmallCnn, four strided convolutions, 0.4 M
+parameters), for machines where timm cannot import (it needs torchvision; our CPU machines' package mirror holds
+only CUDA builds of it) and for simulated scenes: with it a camera policy trains, serves and is tested on a CPU.
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ class PolicyConfig:
         "robot0_eef_pos": (3, 2), "robot0_eef_rot_axis_angle": (6, 2), "robot0_gripper_width": (1, 2),
         "robot0_eef_rot_axis_angle_wrt_start": (6, 2)})
     image_size_px: int = 224
-    encoder: str = "vit_base_patch16_clip_224.openai"  # any timm model name
+    encoder: str = "vit_base_patch16_clip_224.openai"  # any timm model name, or SMALL_CNN
     encoder_weights: str | None = None  # a local file; None: random initialisation
     # Actions and the denoiser.
     action_dim: int = ACTION_DIM
@@ -65,6 +69,34 @@ class PolicyConfig:
     steps_offset: int = 0
 
 
+SMALL_CNN = "small_cnn"
+
+
+class SmallCnn(nn.Sequential):
+    """(N, 3, H, W) -> (N, 256, H/16, W/16): four 3x3 stride-2 convolutions, each with GroupNorm (as UMI puts in
+    place of BatchNorm) and Mish."""
+
+    def __init__(self, channels: tuple[int, ...] = (32, 64, 128, 256), groups: int = 8):
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c in channels:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(groups, c), nn.Mish()]
+            c_in = c
+        super().__init__(*layers)
+
+
+def _backbone(cfg: PolicyConfig) -> nn.Module:
+    if cfg.encoder == SMALL_CNN:
+        net = SmallCnn()
+        if cfg.encoder_weights is not None:
+            weights = Path(cfg.encoder_weights).expanduser()
+            if not weights.is_file():
+                raise PolicyConfigError(f"the encoder's weights {weights} (for {SMALL_CNN}) are not on disk")
+            net.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        return net
+    return _timm_backbone(cfg)
+
+
 def _timm_backbone(cfg: PolicyConfig) -> nn.Module:
     weights = None
     if cfg.encoder_weights is not None:
@@ -77,8 +109,9 @@ def _timm_backbone(cfg: PolicyConfig) -> nn.Module:
     try:
         import timm
     except Exception as exc:  # an ImportError, or a broken torchvision underneath (a RuntimeError)
-        raise PolicyConfigError(f"a camera encoder needs timm (the desktop extra: pip install -e '.[desktop]'); "
-                                f"importing it failed: {exc}") from exc
+        raise PolicyConfigError(f"the camera encoder {cfg.encoder!r} needs timm (the desktop extra: pip install -e "
+                                f"'.[desktop]'), and importing it failed: {exc}; encoder {SMALL_CNN!r} needs "
+                                "no timm") from exc
     kwargs = {"num_classes": 0, "global_pool": ""}  # the token / feature map: the policy picks its feature
     if weights is not None:
         return timm.create_model(cfg.encoder, pretrained=True, pretrained_cfg_overlay={"file": str(weights)},
@@ -93,7 +126,7 @@ class ObsEncoder(nn.Module):
         self.low_dim_keys = sorted(cfg.low_dim_obs)
         self.low_dims = dict(cfg.low_dim_obs)
         self.n_obs_steps = cfg.n_obs_steps
-        self.key_model_map = nn.ModuleDict({k: _timm_backbone(cfg) for k in self.rgb_keys})
+        self.key_model_map = nn.ModuleDict({k: _backbone(cfg) for k in self.rgb_keys})
         self.register_buffer("image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self.image_feature_dim = 0

@@ -12,6 +12,7 @@ learns (umi_policy.pose_repr.action_errors; ``train_*`` when there is no validat
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -68,9 +69,9 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                             betas=(0.95, 0.999), eps=1e-8, weight_decay=1e-6)
     base_lrs = [g["lr"] for g in opt.param_groups]
     ema = make_ema(policy)
-    ema_policy = DiffusionPolicy(cfg)  # the weights a server runs: the EMA's, copied in for each evaluation
-    ema_policy.load_state_dict(policy.state_dict())
-    ema_policy.to(device).eval()
+    # The weights a server runs: the EMA's, copied in for each evaluation (a copy, not a new policy: building one
+    # would draw from torch's generator and change the training's noise).
+    ema_policy = copy.deepcopy(policy).to(device).eval()
     probe_set, probe_name = (val_set, "val") if val_set is not None else (train_set, "train")
     probe = probe_batch(probe_set, batch_size)
     gen = torch.Generator().manual_seed(seed)
