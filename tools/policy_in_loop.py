@@ -71,8 +71,9 @@ def main() -> None:
     print(json.dumps({
         "checkpoint": str(args.checkpoint), "followed_first": first, "swap": swapped,
         "pos_err_cm": s["pos_err_cm"], "orn_err_deg": s["orn_err_deg"], "fell": s["fell"],
-        "trajectories_accepted": s["wbc"].get("trajectories"), "trajectories_refused": s["wbc"].get(
-            "rejected_trajectories"),
+        # The WBC counts every chunk it took up ("trajectories") and those it refused among them.
+        "trajectories_accepted": s["wbc"].get("trajectories", 0.0) - s["wbc"].get("rejected_trajectories", 0.0),
+        "trajectories_refused": s["wbc"].get("rejected_trajectories"),
         "tcp_path_m": float(step_m.sum()),
         "tcp_speed_p995_mps": float(np.percentile(step_m / np.maximum(np.diff(t_s), 1e-3), 99.5)),
         "gripper_min_m": float(min(width)), "gripper_max_m": float(max(width)), "recording": str(ep.recording),
