@@ -37,10 +37,9 @@ def _cosine(step: int, total: int, warmup: int) -> float:
 def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", cameras: tuple[str, ...] = ("camera0_rgb",),
           low_dim_keys: tuple[str, ...] = LOW_DIM_KEYS, steps: int = 10000, batch_size: int = 64, lr: float = 3e-4,
           encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = VAL_FRACTION,
-          eval_every: int = 500,
-          log_every: int = 50, device: str = "cpu", seed: int = 0, max_wall_s: float | None = None,
-          fps: float = UMI_FPS, model_overrides: dict | None = None, action_rotation: str = "identity",
-          num_workers: int = 0, progress=None) -> dict:
+          eval_every: int = 500, log_every: int = 50, device: str = "cpu", seed: int = 0,
+          max_wall_s: float | None = None, fps: float = UMI_FPS, model_overrides: dict | None = None,
+          action_rotation: str = "identity", num_workers: int = 0, progress=None) -> dict:
     settings = task_settings(task)
     ds = settings.down_sample_steps(fps)
     with open_replay_buffer(dataset) as root:
