@@ -23,6 +23,7 @@ arrays before training.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +73,7 @@ class UmiDataset(torch.utils.data.Dataset):
                                      for lo, hi in self.bounds]) if self.bounds else np.zeros((0, 3), np.int64)
         self._root = None
         self._store_cm = None
+        self._root_pid: int | None = None
 
     def __len__(self) -> int:
         return len(self.index)
@@ -90,9 +92,12 @@ class UmiDataset(torch.utils.data.Dataset):
         return {k: obs[k] for k in self.low_dim_keys}, action
 
     def _images(self, key: str, idx: np.ndarray) -> np.ndarray:
-        if self._root is None:
+        # One open store per process: a data-loader worker forked after this process read images would share
+        # its zip file's offset (reads interleaved across processes fail their CRC checks).
+        if self._root is None or self._root_pid != os.getpid():
             self._store_cm = open_replay_buffer(self.path)
             self._root = self._store_cm.__enter__()
+            self._root_pid = os.getpid()
         frames = self._root["data"][key].get_orthogonal_selection((idx,))  # (T, H, W, 3) uint8
         return np.ascontiguousarray(frames.transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
 

@@ -87,7 +87,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     meta = umi_config(cfg, down_sample_steps=ds, task=task, executed_steps=settings.executed_steps,
                       frequency_hz=settings.frequency_hz)
     metrics = (out_dir / "metrics.jsonl").open("w")
-    t0, step, losses, val_loss = time.perf_counter(), 0, [], None
+    t0, step, losses = time.perf_counter(), 0, []
 
     def validate() -> float | None:
         if val_loader is None:
@@ -108,7 +108,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
         errors = sampled_errors(ema_policy, probe, min(settings.executed_steps, cfg.horizon), device)
         return {f"{probe_name}_{k}": v for k, v in errors.items()}
 
-    stop = False
+    stop, final_val, final_errors = False, None, {}
     while not stop:
         for obs, action in loader:
             obs = {k: v.to(device) for k, v in obs.items()}
@@ -122,27 +122,28 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
             ema.step(ema_parameters(policy))
             losses.append(float(loss.detach()))
             step += 1
-            if step % log_every == 0 or step == steps:
+            stop = step >= steps or (max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s)
+            if step % log_every == 0 or stop:  # the last step is always logged and evaluated
                 row = {"step": step, "wall_s": round(time.perf_counter() - t0, 2),
                        "train_loss": sum(losses) / len(losses), "lr": opt.param_groups[0]["lr"]}
                 losses = []
-                if step % eval_every == 0 or step == steps:
-                    row["val_loss"] = val_loss = validate()
-                    row.update(action_error())
+                if step % eval_every == 0 or stop:
+                    row["val_loss"] = final_val = validate()
+                    final_errors = action_error()
+                    row.update(final_errors)
                 metrics.write(json.dumps(row) + "\n")
                 metrics.flush()
                 if progress is not None:
                     progress(step, steps, row["train_loss"])
-            if step >= steps or (max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s):
-                stop = True
+            if stop:
                 break
     metrics.close()
-    final_val, final_errors = validate(), action_error()  # action_error() leaves the EMA weights in ema_policy
+    ema.copy_to(ema_parameters(ema_policy))
     ckpt = save_checkpoint(out_dir / "latest.ckpt", policy.cpu(), meta, ema_policy.cpu().state_dict(), opt)
     result = {"checkpoint": str(ckpt), "steps": step, "wall_s": time.perf_counter() - t0, "task": task,
               "train_samples": len(train_set), "val_samples": len(val_set) if val_set else 0,
               "episodes": n_episodes, "val_episodes": n_val, "down_sample_steps": ds,
-              "final_val_loss": final_val, "last_logged_val_loss": val_loss, "final_action_errors": final_errors,
+              "final_val_loss": final_val, "final_action_errors": final_errors,
               "device": device}
     (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
     return result

@@ -74,6 +74,7 @@ if __name__ == "__main__":
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--render-workers", type=int, default=14)
     p.add_argument("--load-workers", type=int, default=12)
+    p.add_argument("--device", default="cuda:0", help="cpu: a smoke run of this job on the CPU VM")
     p.add_argument("--down-dims", default="256,512,1024", help="the U-Net's channels per level (UMI's default)")
     p.add_argument("--return-checkpoint", action="store_true",
                    help="also write the EMA weights in fp16 (the normaliser in fp32) to $OUT as policy.ckpt.000, "
@@ -120,10 +121,10 @@ if __name__ == "__main__":
 
     from umi_policy.train import train
 
-    result["gpu"] = torch.cuda.get_device_name()
+    result["gpu"] = torch.cuda.get_device_name() if args.device.startswith("cuda") else None
     run = work / "run"
     result["train"] = train(demos, run, task=args.task, cameras=("camera0_rgb",), steps=args.steps,
-                            batch_size=args.batch_size, device="cuda:0", max_wall_s=args.minutes * 60,
+                            batch_size=args.batch_size, device=args.device, max_wall_s=args.minutes * 60,
                             model_overrides={"encoder": args.encoder,
                                              "down_dims": tuple(int(d) for d in args.down_dims.split(","))},
                             num_workers=args.load_workers)
