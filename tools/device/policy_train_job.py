@@ -72,6 +72,7 @@ if __name__ == "__main__":
     p.add_argument("--minutes", type=float, default=5.0)
     p.add_argument("--steps", type=int, default=100000, help="the cosine schedule's length; --minutes stops first")
     p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=3e-4, help="UMI's; 1e-3 learnt faster in short runs (docs/policy.md)")
     p.add_argument("--render-workers", type=int, default=14)
     p.add_argument("--load-workers", type=int, default=12)
     p.add_argument("--device", default="cuda:0", help="cpu: a smoke run of this job on the CPU VM")
@@ -124,7 +125,7 @@ if __name__ == "__main__":
     result["gpu"] = torch.cuda.get_device_name() if args.device.startswith("cuda") else None
     run = work / "run"
     result["train"] = train(demos, run, task=args.task, cameras=("camera0_rgb",), steps=args.steps,
-                            batch_size=args.batch_size, device=args.device, max_wall_s=args.minutes * 60,
+                            batch_size=args.batch_size, lr=args.lr, device=args.device, max_wall_s=args.minutes * 60,
                             model_overrides={"encoder": args.encoder,
                                              "down_dims": tuple(int(d) for d in args.down_dims.split(","))},
                             num_workers=args.load_workers)
