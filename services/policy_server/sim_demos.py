@@ -34,6 +34,13 @@ HIDDEN_GROUP = 5  # a geom group the default visual options do not draw
 STAND_S = 2.0  # simulated standing before the standing TCP pose is read (the base settles in ~1 s)
 
 
+def _pose(xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+    """MuJoCo's position (3) and flattened rotation matrix (9) of a body or site -> 4x4."""
+    t = np.eye(4)
+    t[:3, :3], t[:3, 3] = xmat.reshape(3, 3), xpos
+    return t
+
+
 def standing_tcp_in_world(robot: RobotModel) -> np.ndarray:
     """Where the TCP is (4x4, world) when the robot stands at its default pose on the simulator's floor, as
     the sim-in-the-loop robot stands before it tracks (there the task frame is the world: sim odometry)."""
@@ -46,10 +53,7 @@ def standing_tcp_in_world(robot: RobotModel) -> np.ndarray:
     data = mujoco.MjData(robot.mj)
     data.qpos[:] = sim.qpos(0)
     mujoco.mj_kinematics(robot.mj, data)
-    tcp = np.eye(4)
-    tcp[:3, :3] = data.site_xmat[robot.tcp_site_id].reshape(3, 3)
-    tcp[:3, 3] = data.site_xpos[robot.tcp_site_id]
-    return tcp
+    return _pose(data.site_xpos[robot.tcp_site_id], data.site_xmat[robot.tcp_site_id])
 
 
 def _subtree(body) -> list:
@@ -72,11 +76,9 @@ class DemoRenderer:
         robot = RobotModel()
         self.robot = robot
         spec = mujoco.MjSpec.from_file(str(robot.spec.scene_path))
-        m = robot.mj
-        base = m.body(m.jnt_bodyid[0]).name  # the floating base: its subtree is the robot
-        camera_link = m.body(m.cam_bodyid[robot.camera_id]).name
+        camera_link = robot.mj.body(robot.mj.cam_bodyid[robot.camera_id]).name
         shown = {b.name for b in _subtree(spec.body(camera_link))}
-        for body in _subtree(spec.body(base)):
+        for body in _subtree(spec.body(robot.spec.base_body)):  # the floating base's subtree is the robot
             if body.name not in shown:
                 for geom in body.geoms:
                     geom.group = HIDDEN_GROUP
@@ -85,13 +87,9 @@ class DemoRenderer:
         self.data.qpos[:] = robot.home_qpos
         mujoco.mj_kinematics(self.mj, self.data)
         # The home pose: the TCP and the base in the world; the robot is then moved as one rigid body.
-        self._base_home = np.eye(4)
-        self._base_home[:3, :3] = self.data.xmat[m.jnt_bodyid[0]].reshape(3, 3)
-        self._base_home[:3, 3] = self.data.xpos[m.jnt_bodyid[0]]
-        tcp_home = np.eye(4)
-        tcp_home[:3, :3] = self.data.site_xmat[robot.tcp_site_id].reshape(3, 3)
-        tcp_home[:3, 3] = self.data.site_xpos[robot.tcp_site_id]
-        self._tcp_to_base = np.linalg.inv(tcp_home) @ self._base_home
+        d, base = self.data, robot.base_body_id
+        tcp_home = _pose(d.site_xpos[robot.tcp_site_id], d.site_xmat[robot.tcp_site_id])
+        self._tcp_to_base = np.linalg.inv(tcp_home) @ _pose(d.xpos[base], d.xmat[base])
         self.stand_tcp = standing_tcp_in_world(robot)
         vis = self.mj.vis.global_
         if image_px > min(vis.offwidth, vis.offheight):
@@ -103,7 +101,8 @@ class DemoRenderer:
         import mujoco
 
         base = tcp_in_world @ self._tcp_to_base
-        self.data.qpos[:3] = base[:3, 3]  # the free joint: position, then orientation (w, x, y, z)
+        # The free joint (qpos[:FREE_QPOS], umi_sim.model): position, then orientation (w, x, y, z).
+        self.data.qpos[:3] = base[:3, 3]
         self.data.qpos[3:7] = quat_from_matrix(base[:3, :3])
         mujoco.mj_kinematics(self.mj, self.data)
         mujoco.mj_camlight(self.mj, self.data)
