@@ -56,7 +56,8 @@ def train(
     = "toss",
     cameras: Annotated[str, typer.Option(help="camera keys, comma-separated; '' for a low-dim-only policy")]
     = "camera0_rgb",
-    encoder: Annotated[str, typer.Option(help="timm model name of the camera encoder")] = (
+    encoder: Annotated[str, typer.Option(help="timm model name of the camera encoder, or small_cnn (built in, needs "
+                                         "no timm)")] = (
         "vit_base_patch16_clip_224.openai"),
     encoder_weights: Annotated[Path | None, typer.Option(help="local pretrained weights (nothing is downloaded)")]
     = None,
