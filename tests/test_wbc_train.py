@@ -96,6 +96,7 @@ def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
     assert result["iterations"] == 2
     out = tmp_path / "run"
     # The checkpoint carries the curriculum; resuming continues the iteration count and the curriculum.
+    # weights_only=False: rsl-rl's checkpoint holds plain Python "infos"; this file is the one the test just wrote.
     saved = torch.load(out / "model_1.pt", weights_only=False)["infos"]["curriculum"]
     assert saved["sigma_level"] == result["sigma_level"]
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 2

@@ -38,7 +38,7 @@ def test_two_gloo_ranks_keep_identical_weights_and_resume(toss_file, tmp_path):
     assert len(list(run.glob("events.out.tfevents.*"))) == 1
     assert (run / "controller.pt").is_file() and json.loads((run / "train_result.json").read_text())["world_size"] == 2
     # The ranks saw different environments (seed + rank): identical weights come from averaged gradients.
-    first = torch.load(run / "model_1.pt", weights_only=False)
+    first = torch.load(run / "model_1.pt", weights_only=False)  # rsl-rl's format; written by this test just now
     resumed = _train(toss_file, run, "--iterations", "1", "--resume", str(run / "model_1.pt"))
     assert resumed["iterations"] == 3 and resumed["rank_weight_digests"][0] == resumed["rank_weight_digests"][1]
     assert resumed["env_steps"] == 3 * 4 * 4 and resumed["this_run_env_steps"] == 1 * 4 * 4

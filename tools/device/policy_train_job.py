@@ -45,13 +45,17 @@ def return_checkpoint(ckpt_path: Path, out: Path) -> dict:
     """A serving copy of a training checkpoint, small enough to come back: the EMA weights only (under both of
     UMI's names, stored once), floating tensors in fp16 except the normaliser's, no optimiser; split in parts."""
     import torch
+    from omegaconf import OmegaConf
 
-    payload = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-    ema = payload["state_dicts"]["ema_model"]
+    from umi_policy.umi_ckpt import read_checkpoint
+
+    ckpt = read_checkpoint(ckpt_path)  # the project's reader: weights only, no pickled code runs
+    ema = ckpt.state_dict(ema=True)
     slim = {k: v.half() if v.is_floating_point() and not k.startswith("normalizer.") else v for k, v in ema.items()}
-    payload["state_dicts"] = {"model": slim, "ema_model": slim}
     whole = out / "policy.ckpt.whole"
-    torch.save(payload, whole)
+    # UMI's layout, as umi_ckpt.save_checkpoint writes it (which takes a policy, not a state dict).
+    torch.save({"cfg": OmegaConf.create(ckpt.cfg), "state_dicts": {"model": slim, "ema_model": slim},
+                "pickles": {}}, whole)
     data = whole.read_bytes()
     whole.unlink()
     parts = []
