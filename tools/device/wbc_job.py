@@ -218,6 +218,8 @@ def ablate(args) -> None:
 
 
 if __name__ == "__main__":
+    from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD
+
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="job", required=True)
     m = sub.add_parser("main")
@@ -245,8 +247,10 @@ if __name__ == "__main__":
         q.add_argument("--episodes", type=int, default=500)
         q.add_argument("--episode-s", type=float, default=17.0)
         q.add_argument("--traj-count", type=int, default=1000)
-        q.add_argument("--entropy-coef", type=float, help="PPO entropy bonus (default: the facts' 0.01)")
-        q.add_argument("--init-std", type=float, help="starting action noise std (default: the facts' 1.0)")
+        q.add_argument("--entropy-coef", type=float,
+                       help=f"PPO entropy bonus (default: the facts' {FACTS_ENTROPY_COEF})")
+        q.add_argument("--init-std", type=float,
+                       help=f"starting action noise std (default: the facts' {FACTS_INIT_STD})")
         q.add_argument("--pose-latency-ms", help="LO,HI: pose latency per episode in training (default: fixed 10)")
     args = ARGS = p.parse_args()
     # Checked before anything runs: a bad range found at training time would have spent the bench and the data.

@@ -132,8 +132,13 @@ def eval_config(num_envs: int, target_times_s: tuple[float, ...], target_frame: 
     return cfg
 
 
+# The facts' PPO exploration knobs; the CLI and the GPU job name these in their help, not copies of the numbers.
+FACTS_ENTROPY_COEF = 0.01
+FACTS_INIT_STD = 1.0
+
+
 def ppo_config(num_steps_per_env: int = 24, max_iterations: int = 1500, fast: bool = True,
-               entropy_coef: float = 0.01, init_std: float = 1.0) -> dict:
+               entropy_coef: float = FACTS_ENTROPY_COEF, init_std: float = FACTS_INIT_STD) -> dict:
     """rsl-rl-lib 5.5.1 OnPolicyRunner config. fast=True: mjlab/legged_gym's 5 epochs x 4 minibatches and
     512-256-128 MLPs; fast=False: the official 32 epochs and 128-64-32 (facts). entropy_coef and init_std
     (the action noise's starting standard deviation) are the facts' values by default; lower ones are the knob

@@ -11,6 +11,7 @@ import typer
 
 from umi_core.cli import app
 from umi_core.cli.common import JsonOpt, console, fail
+from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD
 from umi_wbc.train.variants import VARIANTS
 
 wbc_app = typer.Typer(help="The whole-body controller: training and export.", no_args_is_help=True)
@@ -33,9 +34,9 @@ def train(
     gpus: Annotated[int, typer.Option(min=1, help="ranks on this host, one per GPU (with --device cpu: gloo "
                                                   "processes); --envs is their total")] = 1,
     entropy_coef: Annotated[float | None, typer.Option(min=0.0, help="PPO entropy bonus (default: the facts' "
-                                                                      "0.01)")] = None,
+                                                                      f"{FACTS_ENTROPY_COEF})")] = None,
     init_std: Annotated[float | None, typer.Option(min=1e-3, help="starting action noise std (default: the "
-                                                                  "facts' 1.0)")] = None,
+                                                                  f"facts' {FACTS_INIT_STD})")] = None,
     pose_latency_ms: Annotated[str | None, typer.Option(help="LO,HI: each episode's pose latency drawn from "
                                                              "this range, ms (default: the facts' fixed 10)")]
     = None,
