@@ -122,6 +122,7 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     ckpt = read_checkpoint(result["checkpoint"])
     assert ckpt.policy_cfg.horizon == 16 and ckpt.policy_cfg.low_dim_obs["robot0_eef_pos"] == (3, 2)  # cup
     assert ckpt.cfg["serving"] == {"executed_steps": 8, "frequency_hz": 5.0}
+    assert ckpt.cfg["training"] == {"episodes": 8, "val_episodes": [7]}  # eval's 'val' reads the split from here
     policy = load_policy(result["checkpoint"])
     ds = UmiDataset(path, image_keys=(), image_horizon=1, proprio_horizon=2, output_steps=16, down_sample_steps=12)
     obs, _ = ds[10]
@@ -140,6 +141,16 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     bad = umi_cli("policy", "train", str(tmp_path / "none.zarr.zip"), "--cameras", "", "--device", "cpu",
                   timeout_s=120)
     assert bad.returncode != 0 and "does not exist" in bad.stderr
+
+
+def test_eval_takes_the_validation_split_the_checkpoint_recorded():
+    from umi_policy.evaluate import _episodes
+
+    assert _episodes("val", 40, [30, 31, 32]) == [30, 31, 32]  # not the default 10 % (36-39)
+    assert _episodes("val", 40, None) == [36, 37, 38, 39]  # a checkpoint without a record: training's default
+    assert _episodes("val", 40, []) == list(range(40))  # trained without a validation split
+    with pytest.raises(ValueError, match="validated on episodes 30-32, which this dataset \\(20 episodes\\) lacks"):
+        _episodes("val", 20, [30, 31, 32])
 
 
 def test_action_errors_are_in_metres_and_degrees():

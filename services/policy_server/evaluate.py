@@ -59,7 +59,7 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path, *, episodes
     pc = policy.cfg
     with open_replay_buffer(dataset) as root:
         n_episodes = len(episode_bounds(root, dataset))
-    chosen = _episodes(episodes, n_episodes)
+    chosen = _episodes(episodes, n_episodes, (ckpt.cfg.get("training") or {}).get("val_episodes"))
     action_meta = ckpt.cfg["shape_meta"]["action"]
     serving = ckpt.cfg.get("serving") or {}
     settings = TASKS.get(ckpt.cfg.get("task_name"))
@@ -80,9 +80,16 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path, *, episodes
             "hold_pos_err_m": baseline["pos_err_m"], "hold_orn_err_deg": baseline["orn_err_deg"]}
 
 
-def _episodes(spec: str, n_episodes: int) -> list[int]:
+def _episodes(spec: str, n_episodes: int, recorded_val: list[int] | None = None) -> list[int]:
+    """``recorded_val``: the validation episodes the checkpoint's training wrote (None for checkpoints without
+    them, e.g. UMI's own: training's default split)."""
     if spec == "val":
-        return validation_episodes(n_episodes) or list(range(n_episodes))
+        if recorded_val is None:
+            return validation_episodes(n_episodes) or list(range(n_episodes))
+        if any(not 0 <= int(e) < n_episodes for e in recorded_val):
+            raise ValueError(f"the checkpoint was validated on episodes {recorded_val[0]}-{recorded_val[-1]}, which "
+                             f"this dataset ({n_episodes} episodes) lacks: give --episodes all or a range")
+        return [int(e) for e in recorded_val] or list(range(n_episodes))
     if spec == "all":
         return list(range(n_episodes))
     try:

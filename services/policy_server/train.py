@@ -86,6 +86,8 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = umi_config(cfg, down_sample_steps=ds, task=task, executed_steps=settings.executed_steps,
                       frequency_hz=settings.frequency_hz)
+    # The split travels with the checkpoint: `umi policy eval --episodes val` reads it, whatever fraction was used.
+    meta["training"] = {"episodes": n_episodes, "val_episodes": val_ids}
     metrics = (out_dir / "metrics.jsonl").open("w")
     t0, step, losses = time.perf_counter(), 0, []
 
