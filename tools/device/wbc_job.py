@@ -210,10 +210,12 @@ def ablate(args) -> None:
             resume = last_checkpoint(run)
         rows[variant] = train_and_eval(variant, train_traj, toss_eval, run, args.iterations, args.max_wall_s,
                                        args.episodes, resume)
-        # One file per variant as well: variants may train in processes side by side (one GPU is far from busy
-        # with one: the env and PPO are launch-bound), each writing its own.
+        # One file per variant: variants may train in processes side by side (one GPU is far from busy with one:
+        # the env and PPO are launch-bound), each writing its own; the combined file only where this process
+        # trains several (side by side, each would overwrite the others'). `umi wbc table` reads either.
         (OUT / f"ablation_{variant}.json").write_text(json.dumps(rows[variant], indent=1))
-        (OUT / "ablation.json").write_text(json.dumps(rows, indent=1))
+        if len(rows) > 1:
+            (OUT / "ablation.json").write_text(json.dumps(rows, indent=1))
         pack_run(run, f"abl_{variant}")
 
 
