@@ -47,7 +47,11 @@ def umi_cfg() -> dict:
                                        "prediction_type": "epsilon"},
                    "obs_encoder": {"_target_": "diffusion_policy.model.vision.timm_obs_encoder.TimmObsEncoder",
                                    "shape_meta": "${shape_meta}", "model_name": "vit_base_patch16_clip_224.openai",
-                                   "pretrained": True, "global_pool": "", "feature_aggregation": None},
+                                   "pretrained": True, "global_pool": "", "feature_aggregation": None,
+                                   "transforms": [{"type": "RandomCrop", "ratio": 0.95},
+                                                  {"_target_": "torchvision.transforms.ColorJitter",
+                                                   "brightness": 0.3, "contrast": 0.4, "saturation": 0.5,
+                                                   "hue": 0.08}]},
                    "num_inference_steps": 16, "obs_as_global_cond": True, **SMALL, "cond_predict_scale": True},
     }
 
@@ -89,6 +93,7 @@ def test_a_umi_checkpoint_loads_and_predicts_as_the_policy_that_wrote_it(tmp_pat
     c = ckpt.policy_cfg
     assert (c.horizon, c.action_dim, c.n_obs_steps, c.rgb_keys) == (16, 10, 2, ())
     assert c.low_dim_obs["robot0_eef_rot_axis_angle"] == (6, 2)  # the policy-side shape (6D), not raw_shape
+    assert (c.crop_ratio, c.color_jitter) == (0.95, (0.3, 0.4, 0.5, 0.08))  # its transforms, read
     loaded = load_policy(tmp_path / "latest.ckpt", ema=False)
     ref = policy.predict_action(obs, generator=torch.Generator().manual_seed(5))
     out = loaded.predict_action(obs, generator=torch.Generator().manual_seed(5))

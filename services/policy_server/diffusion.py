@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from umi_policy.augment import Augmentation
 from umi_policy.normalizer import Normalizer
 from umi_policy.pose_repr import ACTION_DIM
 from umi_policy.unet import ConditionalUnet1D
@@ -50,6 +51,10 @@ class PolicyConfig:
     image_size_px: int = 224
     encoder: str = "vit_base_patch16_clip_224.openai"  # any timm model name, or SMALL_CNN
     encoder_weights: str | None = None  # a local file; None: random initialisation
+    # UMI's image augmentation (umi_policy.augment): a random crop of this fraction of the side and colour jitter
+    # in training, the centre crop at inference. None: none (`umi policy train` sets UMI's values).
+    crop_ratio: float | None = None
+    color_jitter: tuple[float, float, float, float] | None = None
     # Actions and the denoiser.
     action_dim: int = ACTION_DIM
     horizon: int = 16
@@ -126,6 +131,7 @@ class ObsEncoder(nn.Module):
         self.low_dim_keys = sorted(cfg.low_dim_obs)
         self.low_dims = dict(cfg.low_dim_obs)
         self.n_obs_steps = cfg.n_obs_steps
+        self.augment = Augmentation(cfg.crop_ratio, cfg.color_jitter)
         self.key_model_map = nn.ModuleDict({k: _backbone(cfg) for k in self.rgb_keys})
         self.register_buffer("image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
@@ -151,7 +157,7 @@ class ObsEncoder(nn.Module):
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         features = []
         for key in self.rgb_keys:
-            img = obs[key]  # (B, T, 3, H, W) in [0, 1]
+            img = self.augment(obs[key], self.training)  # (B, T, 3, H, W) in [0, 1]
             b, t = img.shape[:2]
             x = (img.reshape(b * t, *img.shape[2:]) - self.image_mean) / self.image_std
             features.append(self._feature(self.key_model_map[key](x)).reshape(b, -1))

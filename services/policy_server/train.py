@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from umi_policy.augment import UMI_COLOR_JITTER, UMI_CROP_RATIO
 from umi_policy.dataset import LOW_DIM_KEYS, LOW_DIM_SIZES, UmiDataset, fit_normalizer
 from umi_policy.diffusion import DiffusionPolicy, PolicyConfig, ema_parameters, make_ema
 from umi_policy.evaluate import VAL_FRACTION, probe_batch, sampled_errors, validation_episodes
@@ -39,7 +40,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
           encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = VAL_FRACTION,
           eval_every: int = 500, log_every: int = 50, device: str = "cpu", seed: int = 0,
           max_wall_s: float | None = None, fps: float = UMI_FPS, model_overrides: dict | None = None,
-          action_rotation: str = "identity", num_workers: int = 0, progress=None) -> dict:
+          action_rotation: str = "identity", num_workers: int = 0, augment: bool = True, progress=None) -> dict:
     settings = task_settings(task)
     ds = settings.down_sample_steps(fps)
     with open_replay_buffer(dataset) as root:
@@ -57,7 +58,10 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
 
     cfg = PolicyConfig(rgb_keys=tuple(cameras), n_obs_steps=settings.image_horizon,
                        low_dim_obs={k: (LOW_DIM_SIZES[k], settings.proprio_horizon) for k in low_dim_keys},
-                       image_size_px=image_px.pop(), horizon=settings.output_steps, **(model_overrides or {}))
+                       image_size_px=image_px.pop(), horizon=settings.output_steps,
+                       # UMI's augmentation (random crop and colour jitter in training, centre crop at inference)
+                       **(({"crop_ratio": UMI_CROP_RATIO, "color_jitter": UMI_COLOR_JITTER} if augment and cameras
+                           else {}) | (model_overrides or {})))
     torch.manual_seed(seed)
     policy = DiffusionPolicy(cfg)
     fit_normalizer(policy.normalizer, train_set, action_rotation)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import ast
 import codecs
 import collections
+import logging
 import operator
 import typing
 from dataclasses import dataclass
@@ -26,7 +27,10 @@ from pathlib import Path
 
 import torch
 
+from umi_policy.augment import Augmentation, from_umi_transforms, umi_transforms
 from umi_policy.diffusion import DiffusionPolicy, PolicyConfig
+
+log = logging.getLogger(__name__)
 
 _BUILTIN_TYPES = {t.__name__: t for t in (dict, list, tuple, set, int, float, str, bool, bytes, object, type(None))}
 
@@ -122,7 +126,9 @@ class UmiCheckpoint:
             "image_horizon": c.n_obs_steps if c.rgb_keys else None,
             "low_dim_obs": {k: {"dim": d, "horizon": h} for k, (d, h) in sorted(c.low_dim_obs.items())},
             "action_dim": c.action_dim, "action_horizon": c.horizon, "num_inference_steps": c.num_inference_steps,
-            "down_dims": list(c.down_dims), "state_dicts": sorted(self.state_dicts),
+            "down_dims": list(c.down_dims),
+            "crop_ratio": c.crop_ratio if c.rgb_keys else None, "color_jitter": list(c.color_jitter)
+            if c.rgb_keys and c.color_jitter else None, "state_dicts": sorted(self.state_dicts),
             "weights": "ema_model" if "ema_model" in self.state_dicts else "model",
             "parameters": {"obs_encoder": counts.get("obs_encoder", 0), "model": counts.get("model", 0),
                            "total": sum(counts.values())},
@@ -158,6 +164,10 @@ def _policy_config(cfg: dict, path: Path) -> PolicyConfig:
     if rgb and aggregation not in (None, "cls"):
         raise CheckpointError(f"{path}: the encoder's feature_aggregation is {aggregation!r}; this policy takes a "
                               "ViT's CLS token (None) or a CNN's spatial mean, not that yet")
+    augment, skipped = from_umi_transforms(enc.get("transforms"))
+    if skipped:
+        log.info("%s: obs_encoder.transforms %s are training augmentations this policy does not know; left out",
+                 path, skipped)
     sched = policy.get("noise_scheduler", {})
     if sched.get("prediction_type", "epsilon") != "epsilon":
         raise CheckpointError(f"{path}: the scheduler predicts {sched['prediction_type']!r}; only epsilon is "
@@ -165,7 +175,8 @@ def _policy_config(cfg: dict, path: Path) -> PolicyConfig:
     return PolicyConfig(
         rgb_keys=tuple(rgb), n_obs_steps=image_horizon or max((h for _, h in low.values()), default=1),
         low_dim_obs=low, image_size_px=image_px, encoder=str(enc.get("model_name", PolicyConfig.encoder)),
-        encoder_weights=None, action_dim=int(action["shape"][-1]), horizon=int(action.get("horizon", 16)),
+        encoder_weights=None, crop_ratio=augment.crop_ratio, color_jitter=augment.color_jitter,
+        action_dim=int(action["shape"][-1]), horizon=int(action.get("horizon", 16)),
         down_dims=tuple(int(d) for d in policy.get("down_dims", PolicyConfig.down_dims)),
         kernel_size=int(policy.get("kernel_size", 5)), n_groups=int(policy.get("n_groups", 8)),
         diffusion_step_embed_dim=int(policy.get("diffusion_step_embed_dim", 128)),
@@ -249,7 +260,8 @@ def umi_config(cfg: PolicyConfig, *, down_sample_steps: int, task: str | None = 
                                 "beta_end": cfg.beta_end, "beta_schedule": cfg.beta_schedule,
                                 "clip_sample": cfg.clip_sample, "set_alpha_to_one": cfg.set_alpha_to_one,
                                 "steps_offset": cfg.steps_offset, "prediction_type": "epsilon"},
-            "obs_encoder": {"model_name": cfg.encoder, "global_pool": "", "feature_aggregation": None},
+            "obs_encoder": {"model_name": cfg.encoder, "global_pool": "", "feature_aggregation": None,
+                            "transforms": umi_transforms(Augmentation(cfg.crop_ratio, cfg.color_jitter))},
             "num_inference_steps": cfg.num_inference_steps, "obs_as_global_cond": True,
             "diffusion_step_embed_dim": cfg.diffusion_step_embed_dim, "down_dims": list(cfg.down_dims),
             "kernel_size": cfg.kernel_size, "n_groups": cfg.n_groups, "cond_predict_scale": cfg.cond_predict_scale,

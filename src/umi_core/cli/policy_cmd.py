@@ -72,6 +72,8 @@ def train(
     action_rotation: Annotated[str, typer.Option(help="the action's 6D rotation: 'identity' (UMI) or 'range' "
                                                  "(bounded to the demonstrated rotations)")] = "identity",
     workers: Annotated[int, typer.Option(min=0, help="data-loader processes decoding the images (0: none)")] = 0,
+    augment: Annotated[bool, typer.Option(help="UMI's image augmentation: random crop (0.95) and colour jitter in "
+                                               "training, the centre crop at inference")] = True,
     as_json: JsonOpt = False,
 ) -> None:
     """Train the diffusion policy (UMI's recipe) and write a UMI-format checkpoint."""
@@ -95,7 +97,8 @@ def train(
         with console.status("training...") if not as_json else _nothing():
             result = run_train(dataset, out, task=task, cameras=cams, steps=steps, batch_size=batch_size, lr=lr,
                                device=device, seed=seed, max_wall_s=minutes * 60 if minutes else None,
-                               model_overrides=overrides, action_rotation=action_rotation, num_workers=workers)
+                               model_overrides=overrides, action_rotation=action_rotation, num_workers=workers,
+                               augment=augment)
     except (PolicyConfigError, ReplayBufferError, ValueError) as exc:
         fail(str(exc))
     if as_json:
