@@ -12,6 +12,8 @@ import json
 import math
 from pathlib import Path
 
+import pytest
+
 from umi_traj.generators import generate
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
 from umi_wbc.train.eval import evaluate
@@ -34,3 +36,11 @@ def test_cpu_eval_of_the_default_controller_agrees_with_its_gpu_eval(tmp_path):
         # 3 standard errors of a mean of EPISODES episodes, plus a floor for the spread of so few.
         tolerance = 3.0 * gpu[f"{key}_episode_std"] / math.sqrt(EPISODES) + floor
         assert abs(cpu[key] - gpu[key]) <= tolerance, (key, cpu[key], gpu[key], tolerance)
+    # The breakdown adds up: the bands cover every counted step after the first, and their step-weighted errors
+    # give the mean error; a mean offset is never longer than the mean distance.
+    bands = cpu["pos_err_cm_by_target_speed"]
+    assert sum(b["steps_pct"] for b in bands.values()) == pytest.approx(100.0)
+    weighted = sum(b["steps_pct"] * b["pos_err_cm"] for b in bands.values() if b["pos_err_cm"] is not None) / 100.0
+    assert weighted == pytest.approx(cpu["pos_err_cm"], rel=0.02)
+    assert math.hypot(*cpu["pos_bias_cm"]) <= cpu["pos_err_cm"]
+    assert bands["0-0.1"]["steps_pct"] > 50.0  # tosses hold still most of the time

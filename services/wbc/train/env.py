@@ -334,6 +334,7 @@ class WbcEnv(VecEnv):
         terminal = (contact_force[:, self.termination_mask] > cfg.termination_force_n).any(-1)
         # Per-env results of this step, for evaluation (umi wbc eval).
         self.step_pos_err_m, self.step_orn_err_rad, self.step_contact_force_n = pos_err, orn_err, contact_force
+        self.step_target_pos_m, self.step_tcp_pos_m = target[:, :3, 3], tcp_pos  # task frame
         finite = torch.isfinite(self.qpos).all(-1) & torch.isfinite(self.qvel).all(-1)
         self._nan_resets += (~finite).sum()
         reward = torch.where(finite, reward, torch.zeros_like(reward))

@@ -6,6 +6,11 @@ averaged over every step of every episode while it lasts; an episode survives wh
 terminal contact (any contact other than the feet or the gripper, > 1 N). Power: sum |tau| * Kt * V with the
 official constants (robot spec), averaged over the steps. The *_episode_std keys are the spread of the
 per-episode means.
+
+Where the error comes from: ``pos_bias_cm`` is the mean signed error (TCP - target, task frame x, y, z), and
+``pos_err_cm_by_target_speed`` the error over the steps in each band of the target's speed (m/s), with the
+share of steps in it: a steady offset shows as a bias and as error where the target stands still; lag and
+dynamics as error that grows with speed.
 """
 
 from __future__ import annotations
@@ -20,6 +25,9 @@ from umi_traj.trajset import TrajectorySet
 from umi_wbc.controller import load_controller
 from umi_wbc.train.config import eval_config
 from umi_wbc.train.env import WbcEnv
+
+# Bands of the target's speed for the error breakdown, m/s (holding still, slow motion, moving, a toss's throw).
+TARGET_SPEED_BANDS_MPS = (0.0, 0.1, 0.5, 1.5, math.inf)
 
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
@@ -36,6 +44,11 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     orn_sum = torch.zeros(episodes, device=env.device)
     power_sum = torch.zeros(episodes, device=env.device)
     steps = torch.zeros(episodes, device=env.device)
+    bias_sum = torch.zeros(3, device=env.device)
+    bands = torch.tensor(TARGET_SPEED_BANDS_MPS, device=env.device)
+    band_err = torch.zeros(len(bands) - 1, device=env.device)
+    band_steps = torch.zeros(len(bands) - 1, device=env.device)
+    prev_target = None
     obs = env.get_observations()
     for k in range(env.max_episode_length):
         with torch.inference_mode():
@@ -45,6 +58,14 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         orn_sum += torch.where(alive, env.step_orn_err_rad, 0.0)
         power_sum += torch.where(alive, (env.ctrl.abs() * kt).sum(-1) * spec.power_voltage_v, 0.0)
         steps += alive.float()
+        target = env.step_target_pos_m.clone()
+        bias_sum += torch.where(alive.unsqueeze(-1), env.step_tcp_pos_m - target, 0.0).sum(0)
+        if prev_target is not None:
+            speed = (target - prev_target).norm(dim=-1) / env.dt
+            band = (torch.bucketize(speed, bands, right=True) - 1).clamp(0, len(band_err) - 1)
+            band_err.index_add_(0, band, torch.where(alive, env.step_pos_err_m, 0.0))
+            band_steps.index_add_(0, band, alive.float())
+        prev_target = target
         terminal = (env.step_contact_force_n[:, counted] > cfg.termination_force_n).any(-1)
         last = k == env.max_episode_length - 1
         # An env that is done before the last step (terminal contact, or a NaN reset) did not survive.
@@ -64,6 +85,12 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         "survival_pct": float(alive.float().mean() * 100.0),
         "power_w": float(power_sum.sum() / n),
         **spread,
+        "pos_bias_cm": [round(float(v), 3) for v in bias_sum / n * 100.0],
+        "pos_err_cm_by_target_speed": {
+            f"{lo:g}-{hi:g}": {"steps_pct": float(c / band_steps.sum().clamp(min=1) * 100.0),
+                               "pos_err_cm": float(e / c * 100.0) if c > 0 else None}
+            for lo, hi, e, c in zip(TARGET_SPEED_BANDS_MPS[:-1], TARGET_SPEED_BANDS_MPS[1:], band_err.tolist(),
+                                    band_steps.tolist(), strict=True)},
         "episodes": episodes,
         "episode_s": episode_s,
         "device": device,

@@ -130,6 +130,10 @@ def evaluate(
         return
     console.print(f"pos err {result['pos_err_cm']:.2f} cm, orn err {result['orn_err_deg']:.2f} deg, survival "
                   f"{result['survival_pct']:.1f} %, power {result['power_w']:.0f} W over {episodes} episodes")
+    bands = ", ".join(f"{band} m/s {b['pos_err_cm']:.2f} cm ({b['steps_pct']:.0f} % of steps)"
+                      for band, b in result["pos_err_cm_by_target_speed"].items() if b["pos_err_cm"] is not None)
+    bias = ", ".join(f"{v:+.2f}" for v in result["pos_bias_cm"])
+    console.print(f"pos err by target speed: {bands}; mean offset TCP - target (x, y, z) {bias} cm")
 
 
 @wbc_app.command()
