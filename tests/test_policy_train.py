@@ -122,7 +122,8 @@ def test_cli_trains_a_low_dim_policy_whose_checkpoint_loads(dataset, tmp_path):
     ckpt = read_checkpoint(result["checkpoint"])
     assert ckpt.policy_cfg.horizon == 16 and ckpt.policy_cfg.low_dim_obs["robot0_eef_pos"] == (3, 2)  # cup
     assert ckpt.cfg["serving"] == {"executed_steps": 8, "frequency_hz": 5.0}
-    assert ckpt.cfg["training"] == {"episodes": 8, "val_episodes": [7]}  # eval's 'val' reads the split from here
+    training = ckpt.cfg["training"]  # eval's 'val' reads the split from here; a resumed run its step
+    assert training["val_episodes"] == [7] and training["episodes"] == 8 and training["step"] == 120
     policy = load_policy(result["checkpoint"])
     ds = UmiDataset(path, image_keys=(), image_horizon=1, proprio_horizon=2, output_steps=16, down_sample_steps=12)
     obs, _ = ds[10]
@@ -291,3 +292,34 @@ def test_demonstrations_see_the_gripper_as_the_wrist_camera_does():
                          env={**os.environ, "MUJOCO_GL": "egl"})
     assert out.returncode == 0, out.stderr
     assert float(out.stdout.strip().splitlines()[-1]) < 1.0  # mean abs difference, 0-255 levels
+
+
+def test_training_resumes_from_its_checkpoint_in_chunks(dataset, tmp_path):
+    from umi_policy.train import _cosine, train
+    from umi_policy.umi_ckpt import read_checkpoint
+
+    path, _ = dataset
+    common = {"task": "cup", "cameras": (), "batch_size": 32, "lr": 1e-3, "log_every": 10, "eval_every": 20,
+              "device": "cpu", "model_overrides": {"down_dims": (32, 64)}}
+    first = train(path, tmp_path / "run", steps=40, **common)
+    assert first["steps"] == 40 and first["resumed_from_step"] == 0
+    saved = read_checkpoint(first["checkpoint"])
+    assert saved.cfg["training"]["step"] == 40 and saved.optimizer_state is not None
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    second = train(path, tmp_path / "run", steps=80, resume=True, **common)
+    assert second["steps"] == 80 and second["resumed_from_step"] == 40
+    more = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in more] == [10, 20, 30, 40, 50, 60, 70, 80]  # appended, numbered on
+    assert more[:4] == rows and more[4]["wall_s"] >= rows[-1]["wall_s"]
+    # It went on from the trained weights (its first losses are near the first run's last, under a fresh
+    # start's) on the one cosine schedule of 80 steps.
+    assert more[4]["train_loss"] < min(rows[0]["train_loss"], 1.05 * rows[-1]["train_loss"]), (rows, more)
+    assert more[4]["lr"] == pytest.approx(1e-3 * _cosine(49, 80, 8))
+    assert read_checkpoint(second["checkpoint"]).cfg["training"]["step"] == 80
+    # Refused, with the reason: done already; other settings; a checkpoint without training state.
+    with pytest.raises(ValueError, match="already trained 80 steps"):
+        train(path, tmp_path / "run", steps=80, resume=True, **common)
+    with pytest.raises(ValueError, match=r"down_dims: \(32, 64\), now \(16, 32\)"):
+        train(path, tmp_path / "run", steps=120, resume=True, **{**common, "model_overrides": {"down_dims": (16, 32)}})
+    with pytest.raises(ValueError, match="does not exist"):
+        train(path, tmp_path / "elsewhere", steps=120, resume=True, **common)

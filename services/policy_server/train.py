@@ -35,12 +35,38 @@ def _cosine(step: int, total: int, warmup: int) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
 
 
+def _resumable(path: Path, meta: dict):
+    """The checkpoint a resumed run continues, checked against the configuration this call writes."""
+    from umi_policy.umi_ckpt import _policy_config, read_checkpoint
+
+    prior = read_checkpoint(path)  # a CheckpointError (a ValueError) names a missing or unreadable file
+    if "step" not in (prior.cfg.get("training") or {}) or prior.optimizer_state is None \
+            or "ema_model" not in prior.state_dicts:
+        raise ValueError(f"{path} holds no training state (step, optimiser, EMA) to resume: it is a serving copy "
+                         "or another trainer's checkpoint; start a new run in another --out")
+    # Both as the checkpoint reader sees them (a low-dim policy's frame count, e.g., is read from its keys).
+    ours = {k: v for k, v in _policy_config(meta, path).__dict__.items() if k != "encoder_weights"}
+    ours["task_name"] = meta["task_name"]
+    theirs = {k: v for k, v in prior.policy_cfg.__dict__.items() if k != "encoder_weights"}
+    theirs["task_name"] = prior.cfg.get("task_name")
+    differ = sorted(k for k in ours if ours[k] != theirs.get(k))
+    if differ:
+        changes = ", ".join(f"{k}: {theirs.get(k)!r}, now {ours[k]!r}" for k in differ)
+        raise ValueError(f"{path} was trained with other settings ({changes}): resume with the same options, or "
+                         "start a new run in another --out")
+    return prior
+
+
 def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", cameras: tuple[str, ...] = ("camera0_rgb",),
           low_dim_keys: tuple[str, ...] = LOW_DIM_KEYS, steps: int = 10000, batch_size: int = 64, lr: float = 3e-4,
           encoder_lr_scale: float = 0.1, warmup_steps: int = 500, val_episodes: float = VAL_FRACTION,
           eval_every: int = 500, log_every: int = 50, device: str = "cpu", seed: int = 0,
           max_wall_s: float | None = None, fps: float = UMI_FPS, model_overrides: dict | None = None,
-          action_rotation: str = "identity", num_workers: int = 0, augment: bool = True, progress=None) -> dict:
+          action_rotation: str = "identity", num_workers: int = 0, augment: bool = True, resume: bool = False,
+          progress=None) -> dict:
+    """``resume``: continue ``out_dir``/latest.ckpt (its weights, optimiser state, EMA and step; it is written at
+    every evaluation and at the end) up to ``steps``, in chunks of ``max_wall_s``: give the same ``steps`` each
+    time to keep one cosine schedule. A resumed run draws other batches and noise than an uninterrupted one."""
     settings = task_settings(task)
     ds = settings.down_sample_steps(fps)
     with open_replay_buffer(dataset) as root:
@@ -62,22 +88,38 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                        # UMI's augmentation (random crop and colour jitter in training, centre crop at inference)
                        **(({"crop_ratio": UMI_CROP_RATIO, "color_jitter": UMI_COLOR_JITTER} if augment and cameras
                            else {}) | (model_overrides or {})))
-    torch.manual_seed(seed)
+    out_dir = Path(out_dir)
+    meta = umi_config(cfg, down_sample_steps=ds, task=task, executed_steps=settings.executed_steps,
+                      frequency_hz=settings.frequency_hz)
+    prior = _resumable(out_dir / "latest.ckpt", meta) if resume else None
+    start = int(prior.cfg["training"]["step"]) if prior is not None else 0
+    if start >= steps:
+        raise ValueError(f"{out_dir / 'latest.ckpt'} has already trained {start} steps of --steps {steps}: give "
+                         "more steps to continue it")
+    torch.manual_seed(seed + start)  # a resumed chunk does not replay the first chunk's draws
     policy = DiffusionPolicy(cfg)
     fit_normalizer(policy.normalizer, train_set, action_rotation)
+    if prior is not None:
+        policy.load_state_dict(prior.state_dicts["model"])
     policy.to(device)
     enc = [p for p in policy.obs_encoder.parameters() if p.requires_grad]
     rest = [p for n, p in policy.named_parameters() if p.requires_grad and not n.startswith("obs_encoder.")]
     opt = torch.optim.AdamW([{"params": rest, "lr": lr}, {"params": enc, "lr": lr * encoder_lr_scale}],
                             betas=(0.95, 0.999), eps=1e-8, weight_decay=1e-6)
     base_lrs = [g["lr"] for g in opt.param_groups]
-    ema = make_ema(policy)
     # The weights a server runs: the EMA's, copied in for each evaluation (a copy, not a new policy: building one
     # would draw from torch's generator and change the training's noise).
     ema_policy = copy.deepcopy(policy).to(device).eval()
+    if prior is not None:
+        opt.load_state_dict(prior.optimizer_state)
+        for g, base in zip(opt.param_groups, base_lrs, strict=True):
+            g["lr"] = base  # the schedule below scales from the base rates, not from the saved step's
+        ema_policy.load_state_dict(prior.state_dicts["ema_model"])
+    ema = make_ema(ema_policy)  # its shadow starts at the EMA weights (at a fresh start: the policy's)
+    ema.optimization_step = start  # the EMA's decay warm-up goes on where it was
     probe_set, probe_name = (val_set, "val") if val_set is not None else (train_set, "train")
     probe = probe_batch(probe_set, batch_size)
-    gen = torch.Generator().manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed + start)
     # Workers decode the JPEG-XL frames (each opens its own store: UmiDataset.__getstate__); on a GPU the
     # images are what a step waits for.
     loading = {"num_workers": num_workers, "persistent_workers": num_workers > 0,
@@ -86,14 +128,18 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                                          generator=gen, **loading)
     val_loader = (torch.utils.data.DataLoader(val_set, batch_size=batch_size, **loading)
                   if val_set is not None else None)
-    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta = umi_config(cfg, down_sample_steps=ds, task=task, executed_steps=settings.executed_steps,
-                      frequency_hz=settings.frequency_hz)
     # The split travels with the checkpoint: `umi policy eval --episodes val` reads it, whatever fraction was used.
-    meta["training"] = {"episodes": n_episodes, "val_episodes": val_ids}
-    metrics = (out_dir / "metrics.jsonl").open("w")
-    t0, step, losses = time.perf_counter(), 0, []
+    meta["training"] = {"episodes": n_episodes, "val_episodes": val_ids, "step": start, "steps": steps,
+                        "wall_s": float(prior.cfg["training"].get("wall_s", 0.0)) if prior is not None else 0.0}
+    metrics = (out_dir / "metrics.jsonl").open("a" if prior is not None else "w")
+    t0, step, losses = time.perf_counter(), start, []
+    wall0 = meta["training"]["wall_s"]  # earlier chunks' training time: wall_s counts the whole run
+
+    def checkpoint() -> Path:
+        ema.copy_to(ema_parameters(ema_policy))
+        meta["training"].update(step=step, wall_s=round(wall0 + time.perf_counter() - t0, 2))
+        return save_checkpoint(out_dir / "latest.ckpt", policy, meta, ema_policy.state_dict(), opt)
 
     def validate() -> float | None:
         if val_loader is None:
@@ -130,13 +176,14 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
             step += 1
             stop = step >= steps or (max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s)
             if step % log_every == 0 or stop:  # the last step is always logged and evaluated
-                row = {"step": step, "wall_s": round(time.perf_counter() - t0, 2),
+                row = {"step": step, "wall_s": round(wall0 + time.perf_counter() - t0, 2),
                        "train_loss": sum(losses) / len(losses), "lr": opt.param_groups[0]["lr"]}
                 losses = []
                 if step % eval_every == 0 or stop:
                     row["val_loss"] = final_val = validate()
                     final_errors = action_error()
                     row.update(final_errors)
+                    checkpoint()  # a chunk cut off later resumes from here
                 metrics.write(json.dumps(row) + "\n")
                 metrics.flush()
                 if progress is not None:
@@ -144,9 +191,9 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
             if stop:
                 break
     metrics.close()
-    ema.copy_to(ema_parameters(ema_policy))
-    ckpt = save_checkpoint(out_dir / "latest.ckpt", policy.cpu(), meta, ema_policy.cpu().state_dict(), opt)
-    result = {"checkpoint": str(ckpt), "steps": step, "wall_s": time.perf_counter() - t0, "task": task,
+    ckpt = out_dir / "latest.ckpt"  # written at the last step's evaluation
+    result = {"checkpoint": str(ckpt), "steps": step, "resumed_from_step": start,
+              "wall_s": time.perf_counter() - t0, "task": task,
               "train_samples": len(train_set), "val_samples": len(val_set) if val_set else 0,
               "episodes": n_episodes, "val_episodes": n_val, "down_sample_steps": ds,
               "final_val_loss": final_val, "final_action_errors": final_errors,

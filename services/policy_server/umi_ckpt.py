@@ -107,6 +107,7 @@ class UmiCheckpoint:
     cfg: dict  # the config, interpolations resolved
     state_dicts: dict[str, dict[str, torch.Tensor]]
     policy_cfg: PolicyConfig
+    optimizer_state: dict | None = None  # what training resumes from (umi_policy.train)
 
     def state_dict(self, ema: bool = True) -> dict[str, torch.Tensor]:
         key = "ema_model" if ema and "ema_model" in self.state_dicts else "model"
@@ -213,7 +214,7 @@ def read_checkpoint(path: str | Path) -> UmiCheckpoint:
     state_dicts = {k: v for k, v in payload["state_dicts"].items() if k in ("model", "ema_model")}
     if "model" not in state_dicts:
         raise CheckpointError(f"{path} has no model state dict (it has: {', '.join(payload['state_dicts'])})")
-    return UmiCheckpoint(path, cfg, state_dicts, _policy_config(cfg, path))
+    return UmiCheckpoint(path, cfg, state_dicts, _policy_config(cfg, path), payload["state_dicts"].get("optimizer"))
 
 
 def load_policy(path: str | Path | UmiCheckpoint, ema: bool = True,
@@ -277,9 +278,10 @@ def save_checkpoint(path: str | Path, policy: DiffusionPolicy, cfg: dict, ema_st
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    state_dicts = {"model": policy.state_dict()}
+    # On the host: a checkpoint written during GPU training reads anywhere.
+    state_dicts = {"model": {k: v.detach().cpu() for k, v in policy.state_dict().items()}}
     if ema_state is not None:
-        state_dicts["ema_model"] = ema_state
+        state_dicts["ema_model"] = {k: v.detach().cpu() for k, v in ema_state.items()}
     if optimizer is not None:
         state_dicts["optimizer"] = optimizer.state_dict()
     tmp = path.with_suffix(path.suffix + ".tmp")

@@ -81,6 +81,9 @@ if __name__ == "__main__":
     p.add_argument("--load-workers", type=int, default=12)
     p.add_argument("--device", default="cuda:0", help="cpu: a smoke run of this job on the CPU VM")
     p.add_argument("--down-dims", default="256,512,1024", help="the U-Net's channels per level (UMI's default)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue this machine's run (/tmp/policy_train_job/run) from its latest.ckpt, e.g. in the "
+                        "next call while the machine is warm; give the same options and --steps")
     p.add_argument("--no-augment", dest="augment", action="store_false",
                    help="without UMI's random crop and colour jitter")
     p.add_argument("--return-checkpoint", action="store_true",
@@ -134,7 +137,7 @@ if __name__ == "__main__":
                             batch_size=args.batch_size, lr=args.lr, device=args.device, max_wall_s=args.minutes * 60,
                             model_overrides={"encoder": args.encoder,
                                              "down_dims": tuple(int(d) for d in args.down_dims.split(","))},
-                            num_workers=args.load_workers, augment=args.augment)
+                            num_workers=args.load_workers, augment=args.augment, resume=args.resume)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     result["curve"] = {"first": rows[0], "last": rows[-1], "steps_per_s": rows[-1]["step"] / rows[-1]["wall_s"]}
     (out / "metrics.jsonl").write_text((run / "metrics.jsonl").read_text())

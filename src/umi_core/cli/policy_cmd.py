@@ -74,6 +74,8 @@ def train(
     workers: Annotated[int, typer.Option(min=0, help="data-loader processes decoding the images (0: none)")] = 0,
     augment: Annotated[bool, typer.Option(help="UMI's image augmentation: random crop (0.95) and colour jitter in "
                                                "training, the centre crop at inference")] = True,
+    resume: Annotated[bool, typer.Option(help="continue --out's latest.ckpt (weights, optimiser, EMA, step) up to "
+                                              "--steps; give the options of its first run")] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Train the diffusion policy (UMI's recipe) and write a UMI-format checkpoint."""
@@ -98,7 +100,7 @@ def train(
             result = run_train(dataset, out, task=task, cameras=cams, steps=steps, batch_size=batch_size, lr=lr,
                                device=device, seed=seed, max_wall_s=minutes * 60 if minutes else None,
                                model_overrides=overrides, action_rotation=action_rotation, num_workers=workers,
-                               augment=augment)
+                               augment=augment, resume=resume)
     except (PolicyConfigError, ReplayBufferError, ValueError) as exc:
         fail(str(exc))
     if as_json:
