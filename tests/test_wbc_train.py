@@ -232,4 +232,4 @@ def test_the_step_updates_the_envs_state_in_place(toss_file):
     env.step(torch.zeros(2, 18))
     after = storage()
     moved = {k for k in before if before[k] != after.get(k)}
-    assert moved == {"step_pos_err_m", "step_orn_err_rad", "step_contact_force_n"}, moved
+    assert moved == {"step_pos_err_m", "step_orn_err_rad", "step_contact_force_n", "step_target_pos_m"}, moved
