@@ -1,6 +1,6 @@
 """A trained diffusion policy in the loop: compose/sim.yaml with a PolicyServer on CHECKPOINT that the WBC follows.
 
-    .venv/bin/python tools/policy_in_loop.py CHECKPOINT [--out DIR] [--swap-after-s S] [--seconds 20]
+    .venv/bin/python tools/policy_in_loop.py CHECKPOINT [--out DIR] [--swap-after-s S] [--seconds 20] [--demos D]
 
 The replayed toss of compose/sim.yaml (policy id "a") still runs: it ends the episode (sim-in-the-loop episodes
 end when the policy service is done) and, with --swap-after-s, the WBC follows it first and is handed to the
@@ -33,6 +33,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path(".umi/policy-in-loop"))
     p.add_argument("--swap-after-s", type=float, help="follow the replayed toss first, then d from this time")
     p.add_argument("--seconds", type=float, default=20.0, help="seconds of tracking")
+    p.add_argument("--demos", type=Path, help="a dataset.zarr.zip: the same motion figures for its demonstrations")
     args = p.parse_args()
     if not args.checkpoint.is_file():
         sys.exit(f"{args.checkpoint}: no such checkpoint (give a latest.ckpt that `umi policy train` wrote)")
@@ -69,6 +70,8 @@ def main() -> None:
     step_m = np.linalg.norm(np.diff(pos_m, axis=0), axis=1)
     s = ep.summary
     print(json.dumps({
+        **({"demos": demo_motion(args.demos)} if args.demos else {}),
+        "tcp_path_m_per_s": float(step_m.sum() / max(t_s[-1] - t_s[0], 1e-3)),
         "checkpoint": str(args.checkpoint), "followed_first": first, "swap": swapped,
         "pos_err_cm": s["pos_err_cm"], "orn_err_deg": s["orn_err_deg"], "fell": s["fell"],
         # The WBC counts every chunk it took up ("trajectories") and those it refused among them.
@@ -78,6 +81,21 @@ def main() -> None:
         "tcp_speed_p995_mps": float(np.percentile(step_m / np.maximum(np.diff(t_s), 1e-3), 99.5)),
         "gripper_min_m": float(min(width)), "gripper_max_m": float(max(width)), "recording": str(ep.recording),
     }))
+
+
+def demo_motion(dataset: Path) -> dict:
+    """How much the demonstrated TCP moves: path per second, the episodes' mean 99.5th-percentile speed, the
+    gripper's range (what the loop's figures compare with)."""
+    from umi_traj.replay_buffer import UMI_FPS, episode_bounds, open_replay_buffer
+
+    with open_replay_buffer(dataset) as root:
+        bounds = episode_bounds(root, dataset)
+        pos, width = root["data"]["robot0_eef_pos"][:], root["data"]["robot0_gripper_width"][:]
+    speeds = [np.linalg.norm(np.diff(pos[a:b], axis=0), axis=1) * UMI_FPS for a, b in bounds]
+    return {"episodes": len(bounds),
+            "tcp_path_m_per_s": float(sum(v.sum() for v in speeds) / sum(b - a for a, b in bounds)),
+            "tcp_speed_p995_mps": float(np.mean([np.percentile(v, 99.5) for v in speeds])),
+            "gripper_min_m": float(width.min()), "gripper_max_m": float(width.max())}
 
 
 if __name__ == "__main__":
