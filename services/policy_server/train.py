@@ -37,7 +37,7 @@ def _cosine(step: int, total: int, warmup: int) -> float:
 
 def _resumable(path: Path, meta: dict):
     """The checkpoint a resumed run continues, checked against the configuration this call writes."""
-    from umi_policy.umi_ckpt import _policy_config, read_checkpoint
+    from umi_policy.umi_ckpt import policy_config, read_checkpoint
 
     prior = read_checkpoint(path)  # a CheckpointError (a ValueError) names a missing or unreadable file
     if "step" not in (prior.cfg.get("training") or {}) or prior.optimizer_state is None \
@@ -45,7 +45,7 @@ def _resumable(path: Path, meta: dict):
         raise ValueError(f"{path} holds no training state (step, optimiser, EMA) to resume: it is a serving copy "
                          "or another trainer's checkpoint; start a new run in another --out")
     # Both as the checkpoint reader sees them (a low-dim policy's frame count, e.g., is read from its keys).
-    ours = {k: v for k, v in _policy_config(meta, path).__dict__.items() if k != "encoder_weights"}
+    ours = {k: v for k, v in policy_config(meta, path).__dict__.items() if k != "encoder_weights"}
     ours["task_name"] = meta["task_name"]
     theirs = {k: v for k, v in prior.policy_cfg.__dict__.items() if k != "encoder_weights"}
     theirs["task_name"] = prior.cfg.get("task_name")

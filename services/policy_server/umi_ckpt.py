@@ -136,7 +136,7 @@ class UmiCheckpoint:
         }
 
 
-def _policy_config(cfg: dict, path: Path) -> PolicyConfig:
+def policy_config(cfg: dict, path: Path) -> PolicyConfig:
     def need(d: dict, key: str, where: str):
         if not isinstance(d, dict) or key not in d:
             raise CheckpointError(f"{path}: the config has no {where}{key}; is this a UMI diffusion-policy "
@@ -214,7 +214,7 @@ def read_checkpoint(path: str | Path) -> UmiCheckpoint:
     state_dicts = {k: v for k, v in payload["state_dicts"].items() if k in ("model", "ema_model")}
     if "model" not in state_dicts:
         raise CheckpointError(f"{path} has no model state dict (it has: {', '.join(payload['state_dicts'])})")
-    return UmiCheckpoint(path, cfg, state_dicts, _policy_config(cfg, path), payload["state_dicts"].get("optimizer"))
+    return UmiCheckpoint(path, cfg, state_dicts, policy_config(cfg, path), payload["state_dicts"].get("optimizer"))
 
 
 def load_policy(path: str | Path | UmiCheckpoint, ema: bool = True,
