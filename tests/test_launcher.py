@@ -373,3 +373,15 @@ def test_router_port_in_use_is_one_error_and_starts_nothing(tmp_path, env):
     )
     assert launcher.read_state("busy") is None
     assert leftovers(compose) == []
+
+
+def test_the_cli_loads_without_torch():
+    """Every `umi` command (`umi policy use` mid-episode, `umi status`) registers all groups; none of them may import
+    torch at load: it costs ~1.6 s of CPU per call, taken from the services on a 2-core robot computer (a swap test
+    lost its simulator's joint states that way). Commands that need torch import it when they run."""
+    code = ("import sys\nfrom umi_core.cli import main\nsys.argv = ['umi', 'policy', 'use', '--help']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'torch')[:3])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-500:]

@@ -219,10 +219,12 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffus
                 act()
                 state[name] = t_s
                 state[f"accepted_{name}"] = accepted_trajectories(m)
-        return "killed_at" in state and t_s > state["killed_at"] + 4.0 or t_s > 30.0
+        return "killed_at" in state and t_s > state["killed_at"] + 4.0 or t_s > 50.0
 
-    ep = run_episode(compose, tmp_path / "rec", timeout_s=60.0, during=during,
-                     overrides=["policy.generate.duration_s=20", "policy_b.generate.duration_s=20"])
+    # Both tosses hold their last target for long enough that b is still being followed when the episode ends,
+    # however long the four `umi policy use` calls take on a loaded machine (the schedule waits for each).
+    ep = run_episode(compose, tmp_path / "rec", timeout_s=90.0, during=during,
+                     overrides=["policy.generate.duration_s=60", "policy_b.generate.duration_s=60"])
     s = ep.summary
     print(json.dumps({"events": s["events"], "state": state}))  # with -s: what the WBC said, if an assert fails
     assert "killed_at" in state, (state, s["events"])

@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from umi_wbc.obs import PAPER_TARGET_TIMES_S
 from umi_wbc.train.variants import Variant
 
 
@@ -88,6 +87,14 @@ def pose_latency_range_from_ms(text: str) -> tuple[float, float]:
     return lo / 1000.0, hi / 1000.0
 
 
+def _paper_target_times_s() -> tuple[float, ...]:
+    # Imported when a config is made, not with this module: the observation builder imports torch, and every `umi`
+    # command (the CLI names the PPO defaults below in its help) would pay for it (~1.6 s of CPU on 2 cores).
+    from umi_wbc.obs import PAPER_TARGET_TIMES_S
+
+    return PAPER_TARGET_TIMES_S
+
+
 @dataclass
 class EnvConfig:
     num_envs: int = 4096
@@ -95,7 +102,7 @@ class EnvConfig:
     episode_s: float = 7.0  # training (evaluation: 17 s)
     control_latency_s: float = 0.020
     pose_latency_s: float = 0.010
-    target_times_s: tuple[float, ...] = PAPER_TARGET_TIMES_S
+    target_times_s: tuple[float, ...] = field(default_factory=_paper_target_times_s)
     target_frame: Literal["task", "body"] = "task"
     base_start_m: tuple[float, float, float] = (-0.5, 0.0, 0.3)  # from the trajectory origin (facts)
     termination_force_n: float = 1.0
