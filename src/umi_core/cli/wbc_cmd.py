@@ -11,7 +11,7 @@ import typer
 
 from umi_core.cli import app
 from umi_core.cli.common import JsonOpt, console, fail
-from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD
+from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD, pose_latency_range_from_ms
 from umi_wbc.train.variants import VARIANTS
 
 wbc_app = typer.Typer(help="The whole-body controller: training and export.", no_args_is_help=True)
@@ -45,16 +45,15 @@ def train(
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
     if variant not in VARIANTS:
         fail(f"unknown variant {variant!r}: use one of {', '.join(VARIANTS)}")
-    try:
-        from umi_wbc.train import dist
-        from umi_wbc.train.config import pose_latency_range_from_ms
-        from umi_wbc.train.train import train as run_train
-    except ImportError as exc:
-        fail(f"training needs the sim and train extras ({exc}): pip install -e '.[sim,train]'")
-    try:
+    try:  # before the imports below (torch, MuJoCo Warp: seconds), so that a typo is refused at once
         pose_latency_range_s = None if pose_latency_ms is None else pose_latency_range_from_ms(pose_latency_ms)
     except ValueError as exc:
         fail(str(exc))
+    try:
+        from umi_wbc.train import dist
+        from umi_wbc.train.train import train as run_train
+    except ImportError as exc:
+        fail(f"training needs the sim and train extras ({exc}): pip install -e '.[sim,train]'")
     rank = dist.current()
     if gpus > 1 and not rank.distributed:
         # This process starts the ranks; each runs this same command line, and under torchrun's environment
