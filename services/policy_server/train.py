@@ -145,7 +145,9 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
         if val_loader is None:
             return None
         policy.eval()
-        g = torch.Generator().manual_seed(1234)  # the same noise each time: comparable across steps
+        # The same noise each time (comparable across steps), drawn where the model is: a CPU generator cannot
+        # feed torch.randn on a CUDA device.
+        g = torch.Generator(device=device).manual_seed(1234)
         total, count = 0.0, 0
         with torch.no_grad():
             for obs, action in val_loader:
