@@ -323,3 +323,22 @@ def test_training_resumes_from_its_checkpoint_in_chunks(dataset, tmp_path):
         train(path, tmp_path / "run", steps=120, resume=True, **{**common, "model_overrides": {"down_dims": (16, 32)}})
     with pytest.raises(ValueError, match="does not exist"):
         train(path, tmp_path / "elsewhere", steps=120, resume=True, **common)
+
+
+def test_camera_training_validates_and_resumes_on_this_machines_device(dataset, tmp_path):
+    """The whole training loop (augmentation, validation, action errors, checkpoint, resume) on the GPU where there
+    is one: its first run there stopped at the first validation (a CPU noise generator fed to CUDA), which no CPU
+    test could see. On the GPU machine: ``python -m pytest -q tests/test_policy_train.py -k device``."""
+    from umi_policy.diffusion import SMALL_CNN
+    from umi_policy.train import train
+
+    path, _ = dataset
+    device = "cuda:0" if torch.cuda.is_available() else "cpu"
+    common = {"task": "cup", "batch_size": 8, "log_every": 2, "eval_every": 2, "device": device,
+              "model_overrides": {"encoder": SMALL_CNN, "down_dims": (32, 64)}}
+    first = train(path, tmp_path / "run", steps=4, **common)
+    second = train(path, tmp_path / "run", steps=6, resume=True, **common)
+    assert second["resumed_from_step"] == 4 and second["steps"] == 6 and second["val_episodes"] >= 1
+    for r in (first, second):
+        assert np.isfinite(r["final_val_loss"]) and all(np.isfinite(v) for v in r["final_action_errors"].values())
+    assert read_checkpoint(second["checkpoint"]).policy_cfg.rgb_keys == ("camera0_rgb",)
