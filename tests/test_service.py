@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
@@ -157,3 +158,18 @@ def test_trigger_loop_steps_on_the_trigger_and_on_a_missed_one():
     stop = threading.Event()
     stop.set()
     assert loop.wait(stop) is None
+
+
+def test_events_that_differ_only_in_their_numbers_are_logged_once(caplog):
+    """A policy whose every chunk (10 Hz) is refused with another distance logs the first refusal, not ten a second;
+    another kind of event still gets its line."""
+    from umi_core.logutil import RateLimitedLog, alike
+
+    log = RateLimitedLog(logging.getLogger("t.events"), interval_s=10.0)
+    texts = [f"trajectory refused: it starts {d:.3f} m / 0.62 rad from the TCP (start limits 0.1 m / 0.5 rad)"
+             for d in (0.223, 0.219, 0.215)] + ["policy selected: a -> b", "policy selected: b -> a"]
+    with caplog.at_level(logging.WARNING, logger="t.events"):
+        for text in texts:
+            log.warning(alike(text), "%s", text)
+    assert [r.getMessage() for r in caplog.records] == [texts[0], texts[3], texts[4]]
+    assert alike("TRACK -> HOLD: policy server 'a2' is gone") == "TRACK -> HOLD: policy server 'a#' is gone"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import sys
 import threading
 import time
@@ -18,6 +19,15 @@ def setup_logging(level: str | None = None) -> None:
         datefmt="%H:%M:%S",
         force=True,
     )
+
+
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
+
+
+def alike(text: str) -> str:
+    """``text`` with its numbers masked: the topic under which messages that differ only in their measurements
+    (a trajectory refused "0.223 m from the TCP", then "0.219 m", at the policy's 10 Hz) are rate-limited together."""
+    return _NUMBER.sub("#", text)
 
 
 class RateLimitedLog:

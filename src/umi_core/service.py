@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict
 
 from umi_core import msgs
 from umi_core.bus import Bus
-from umi_core.logutil import RateLimitedLog
+from umi_core.logutil import RateLimitedLog, alike
 from umi_core.streams import SERVICE_TOKEN
 
 State = msgs.ServiceStatus.State
@@ -200,10 +200,11 @@ class Service:
 
     # --- helpers -----------------------------------------------------------------------------------------------
     def event(self, text: str) -> None:
-        """Record a noteworthy event: shown in the status, logged (at most once per 10 s per text)."""
+        """Record a noteworthy event: shown in the status (every one), logged at most once per 10 s among the
+        events that differ only in their numbers (say, each chunk of a policy refused for starting too far)."""
         self.last_event = text
         self.unreported_events.append(text)
-        self._events.warning(text, "%s", text)
+        self._events.warning(alike(text), "%s", text)
         self.status_wake.set()  # the status reporter publishes it now, on its own thread
 
     def stop(self) -> None:
