@@ -154,3 +154,16 @@ def test_stack_bench_measures_the_control_path_of_both_schedules():
         assert 0 < st["control_path_p50_ms"] <= st["control_path_p99_ms"] and st["jitter_p99_ms"] > 0, st
         assert not st["fell"]
     assert r["control_path_p99_ms"] == r[r["composed"]]["control_path_p99_ms"]
+
+
+def test_stack_bench_keeps_the_compose_files_cpu_affinities_in_both_schedules():
+    from umi_wbc.bench import REALTIME, _sched_variant
+
+    for realtime in (False, True):
+        doc = {"services": {"wbc": {"sched": {"cpus": [1], "realtime_priority": 10}}, "odom": {"sched": {"cpus": [0]}},
+                            "sim": {}, "recorder": {"sched": {"realtime_priority": 5}}}}
+        _sched_variant(realtime)(doc)
+        s = doc["services"]
+        assert s["wbc"]["sched"] == ({"cpus": [1], "realtime_priority": REALTIME["wbc"]} if realtime else {"cpus": [1]})
+        assert s["odom"]["sched"] == {"cpus": [0]} and "sched" not in s["recorder"]
+        assert s["sim"].get("sched") == ({"realtime_priority": REALTIME["sim"]} if realtime else None)

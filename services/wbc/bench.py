@@ -104,16 +104,19 @@ def _time_steps(spec, steps: int, core: int | None) -> dict:
 
 
 # The two ways the stack bench runs compose/sim.yaml, one after the other: every process time-sharing the cores
-# (the OS default), and the WBC and the simulator (the control path's two ends) at SCHED_FIFO priorities.
+# (the OS default), and the WBC and the simulator (the control path's two ends) at SCHED_FIFO priorities; CPU
+# affinities the compose file gives (sched: cpus) apply to both.
 REALTIME = {"wbc": 50, "sim": 49}
 
 
 def _sched_variant(realtime: bool):
     def edit(doc: dict) -> None:
         for name, svc in doc["services"].items():
-            svc.pop("sched", None)
+            sched = {k: v for k, v in (svc.pop("sched", None) or {}).items() if k != "realtime_priority"}
             if realtime and name in REALTIME:
-                svc["sched"] = {"realtime_priority": REALTIME[name]}
+                sched["realtime_priority"] = REALTIME[name]
+            if sched:  # the compose file's CPU affinities (cpus:) stay in both runs: only the policy differs
+                svc["sched"] = sched
     return edit
 
 
