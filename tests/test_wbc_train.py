@@ -150,6 +150,12 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert {"pos_err_cm", "orn_err_deg", "survival_pct", "power_w", "episodes"} <= set(r)
     assert r["episodes"] == 2 and 0 <= r["survival_pct"] <= 100 and r["power_w"] > 0
+    # --nominal: the same episodes on the nominal robot from the nominal start (no draws): other errors.
+    nominal = umi_cli("wbc", "eval", "-c", str(tmp_path / "run"), "-t", str(toss_file), "--episodes", "2",
+                      "--seconds", "0.3", "--nominal", "--json", timeout_s=300)
+    assert nominal.returncode == 0, nominal.stderr
+    n = json.loads(nominal.stdout.strip().splitlines()[-1])
+    assert r["randomised"] is True and n["randomised"] is False and n["pos_err_cm"] != r["pos_err_cm"]
     bad = umi_cli("wbc", "eval", "-c", str(tmp_path / "nothing"), "-t", str(toss_file), "--json")
     assert bad.returncode != 0 and "controller.json" in bad.stderr
 

@@ -31,11 +31,14 @@ TARGET_SPEED_BANDS_MPS = (0.0, 0.1, 0.5, 1.5, math.inf)
 
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
-             seed: int = 1, episode_s: float = 17.0, progress=None) -> dict:
+             seed: int = 1, episode_s: float = 17.0, randomise: bool = True, progress=None) -> dict:
+    """``randomise=False``: the nominal robot from the nominal start (no domain randomisation, no initial noise):
+    the controller's own precision, without what drawn gains, masses, friction and start poses add."""
     spec = load_spec()
     ctrl = load_controller(controller_dir, spec)
     policy = ctrl.policy.to(device)
     cfg = eval_config(episodes, ctrl.layout.target_times_s, ctrl.layout.target_frame, episode_s=episode_s, seed=seed)
+    cfg.randomisation.enabled = randomise
     env = WbcEnv(cfg, TrajectorySet.load(trajectories).pack_torch(device), device=device)
     counted = torch.tensor(env.model.survival_mask, device=env.device)
     kt = torch.tensor(spec.power_kt, device=env.device)
@@ -92,6 +95,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             for lo, hi, e, c in zip(TARGET_SPEED_BANDS_MPS[:-1], TARGET_SPEED_BANDS_MPS[1:], band_err.tolist(),
                                     band_steps.tolist(), strict=True)},
         "episodes": episodes,
+        "randomised": randomise,
         "episode_s": episode_s,
         "device": device,
         "controller": str(controller_dir),

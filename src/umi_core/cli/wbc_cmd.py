@@ -105,6 +105,8 @@ def evaluate(
     device: Annotated[str, typer.Option(help="cpu or cuda:0")] = "cpu",
     seconds: Annotated[float, typer.Option(help="episode length (paper: 17 s)")] = 17.0,
     seed: int = 1,
+    randomise: Annotated[bool, typer.Option("--randomise/--nominal", help="the paper's domain randomisation, or "
+                                            "the nominal robot (the controller's own precision)")] = True,
     as_json: JsonOpt = False,
 ) -> None:
     """Paper protocol: pos err (cm), orn err (deg), survival (%), power (W)."""
@@ -121,7 +123,8 @@ def evaluate(
         with Progress(console=console, transient=True, disable=as_json) as bar:
             task = bar.add_task(f"{episodes} episodes", total=None)
             result = run_eval(checkpoint, trajectories, episodes=episodes, device=device, seed=seed,
-                              episode_s=seconds, progress=lambda k, n: bar.update(task, completed=k, total=n))
+                              episode_s=seconds, randomise=randomise,
+                              progress=lambda k, n: bar.update(task, completed=k, total=n))
     except (TrajectoryFormatError, LayoutMismatch, FileNotFoundError) as exc:
         fail(str(exc))
     if as_json:
