@@ -45,7 +45,10 @@ def train(
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
     if variant not in VARIANTS:
         fail(f"unknown variant {variant!r}: use one of {', '.join(VARIANTS)}")
-    try:  # before the imports below (torch, MuJoCo Warp: seconds), so that a typo is refused at once
+    # The checks of the arguments come before the imports below (torch, MuJoCo Warp: seconds): refused at once.
+    if envs % gpus:
+        fail(f"--envs {envs} does not split evenly over {gpus} ranks: give a multiple of {gpus}")
+    try:
         pose_latency_range_s = None if pose_latency_ms is None else pose_latency_range_from_ms(pose_latency_ms)
     except ValueError as exc:
         fail(str(exc))
@@ -58,8 +61,6 @@ def train(
     if gpus > 1 and not rank.distributed:
         # This process starts the ranks; each runs this same command line, and under torchrun's environment
         # (rank.distributed) trains instead of launching.
-        if envs % gpus:
-            fail(f"--envs {envs} does not split evenly over {gpus} ranks: give a multiple of {gpus}")
         try:
             code = dist.launch(gpus, device, sys.argv[1:])
         except ValueError as exc:
