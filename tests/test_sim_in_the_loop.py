@@ -91,8 +91,8 @@ def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
 
 def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_path):
     """The designed outcome is HOLD (the controller keeps the last target); on a loaded machine a joint-state gap
-    over 50 ms may have sent the WBC to STAND (joint-space hold of its last targets) first, and with no new
-    trajectory it stays there: either way it holds and stands, and never tracks again."""
+    over 50 ms may have sent the WBC to STAND (joint-space hold of its last targets) first, then back to HOLD
+    where the TCP is (a short gap) or not (a long one): either way it holds and stands, and never tracks again."""
     state: dict = {}
 
     def during(t_s: float, watch) -> bool:
@@ -116,8 +116,9 @@ def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_pa
     # No new chunk: out of TRACK once the last chunk's horizon (1 s) has run out, plus a status period or two.
     assert state["held_at"] - state["killed_at"] < 2.5, state
     assert "tracked_again" not in state
-    if state["held_mode"] == HOLD:
-        assert "wbc: TRACK -> HOLD: the trajectory ended: holding its last target" in s["events"], s["events"]
+    if state["held_mode"] == HOLD:  # the trajectory's end, or (a gap too short to be seen) back from one
+        assert ("wbc: TRACK -> HOLD: the trajectory ended: holding its last target" in s["events"]
+                or any(e.startswith("wbc: STAND -> HOLD: inputs fresh again") for e in s["events"])), s["events"]
     assert not s["fell"]
     assert s["wbc"]["mode"] in (HOLD, STAND)
     t, tcp, z = ep.series["truth_time_s"], ep.series["truth_tcp_m"], ep.series["truth_trunk_z_m"]

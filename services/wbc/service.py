@@ -18,6 +18,7 @@ Modes (the status's ``mode`` metric; every change is an event):
     TRACK --(the followed policy server is lost: token gone or no chunk for policy_timeout_s)--> HOLD where the
           target is, then the fallback server (fallback_policy) is followed if it is alive (umi_wbc.policy_select)
     TRACK, HOLD --(stale odometry or joint states, a non-finite action)--> STAND holding the last joint targets
+    STAND --(after a stall: the inputs fresh again within resume_within_s)--> HOLD where the TCP is
     STAND, HOLD --(a new trajectory starting near the TCP)--> TRACK
     any mode --(inputs stale longer than damp_after_s)--> DAMP
 
@@ -75,6 +76,10 @@ class WbcService(Service):
         state_timeout_s: float = 0.05
         odom_timeout_s: float = 0.2
         damp_after_s: float = 1.0
+        resume_within_s: float = Field(0.5, ge=0.0, description="inputs stale while tracking for no longer than "
+                                       "this: when they are fresh again the controller takes over (HOLD where the "
+                                       "TCP is; frozen joint targets do not balance); 0 = stand until the next "
+                                       "trajectory")
         policy_id: str = Field("", description="follow this policy server only ('' = any); `umi policy use` "
                                "changes it while running")
         fallback_policy: str | None = Field(None, description="when the followed server is lost, follow this one")
@@ -132,6 +137,7 @@ class WbcService(Service):
         # joint state, closed.
         self._hold_width_m: float | None = None
         self._stale_since_s: float | None = None
+        self._stalled_at_s: float | None = None  # when a stall of TRACK or HOLD made it STAND: resumable
         self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
                        "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0,
                        "poses_compensated": 0, "poses_not_compensated": 0}
@@ -189,6 +195,7 @@ class WbcService(Service):
             if mode in CONTROLLED and self.mode not in CONTROLLED:
                 self.rt.reset()  # the controller's action history starts fresh (HOLD <-> TRACK keeps it)
             self.mode = mode
+            self._stalled_at_s = None
             self._mode_since_s = now_s
 
     # --- the loop --------------------------------------------------------------------------------------------
@@ -229,8 +236,11 @@ class WbcService(Service):
             self._set_mode("STAND_UP", now_s, "joint states arrived")
         if self.mode in CONTROLLED and not (state_ok and odom_ok):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
+            self._stalled_at_s = now_s
         base = None if od is None else self._base_in_task(od, od_stamp_ns, now)
         tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
+        if self._stalled_at_s is not None and state_ok and odom_ok and tcp is not None:
+            self._resume_after_stall(tcp, now_s, now_s - self._stalled_at_s)
         self._take_trajectory(tcp, now_s, odom_ok and state_ok)
         if self.mode == "TRACK" and (why := self.selector.lost()) is not None:
             # Hold where the target is now (not at the end of the last chunk: that may be a second away).
@@ -250,6 +260,17 @@ class WbcService(Service):
             self._send_damping()
         if tcp is not None and state_ok:
             self._publish_ee(tcp, js.gripper_width_m)  # after the command: not on the control path
+
+    def _resume_after_stall(self, tcp: np.ndarray, now_s: float, stale_for_s: float) -> None:
+        """The inputs are fresh again after a stall that stopped tracking (a starved process, a late network): if
+        it was short, the controller balances again, holding the TCP where it is now (not where the old target
+        went meanwhile); the next trajectory that starts near it is tracked. A longer stall stands on."""
+        self._stalled_at_s = None
+        if stale_for_s > self.cfg.resume_within_s:
+            return
+        self.buffer = TrajectoryBuffer(self.cfg.smoothing_s)
+        self.buffer.hold(now_s, tcp[:3, 3], mat_to_quat_np(tcp[:3, :3]), self._gripper_hold_m())
+        self._set_mode("HOLD", now_s, f"inputs fresh again after {stale_for_s:.2f} s: holding the TCP where it is")
 
     def _base_in_task(self, od: msgs.BasePose, stamp: int, now: int) -> np.ndarray:
         """The base in the task frame from ``od`` (stamped ``stamp`` on this host's clock), compensated to the
