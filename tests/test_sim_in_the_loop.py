@@ -98,9 +98,7 @@ def test_policy_killed_mid_trajectory_robot_holds_and_stands(sim_compose, tmp_pa
     def during(t_s: float, watch) -> bool:
         mode = watch.metrics("wbc").get("mode")
         if "killed_at" not in state and t_s > 3.0 and mode == TRACK:
-            pid = next(c["pid"] for c in launcher.read_state(_name(sim_compose))["children"]
-                       if c["name"] == "policy")
-            os.kill(pid, signal.SIGKILL)
+            os.kill(launcher.child_pid(_name(sim_compose), "policy"), signal.SIGKILL)
             state["killed_at"] = t_s
         elif "killed_at" in state:
             if "held_at" not in state and mode in (HOLD, STAND):
@@ -206,9 +204,8 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffus
     # (event, seconds after the one before it, what to do): the toss's fast phase is 3-5 s into tracking, its
     # target holds still from ~5.5 s; the swaps to and from d fall in that still part.
     steps = [("b_at", 4.0, lambda: use("b")), ("a_at", 3.0, lambda: use("a")), ("d_at", 1.0, lambda: use("d")),
-             ("back_at", 1.5, lambda: use("a")), ("killed_at", 2.0, lambda: os.kill(next(
-                 c["pid"] for c in launcher.read_state(_name(compose))["children"] if c["name"] == "policy"),
-                 signal.SIGKILL))]
+             ("back_at", 1.5, lambda: use("a")),
+             ("killed_at", 2.0, lambda: os.kill(launcher.child_pid(_name(compose), "policy"), signal.SIGKILL))]
 
     def during(t_s: float, watch) -> bool:
         m = watch.metrics("wbc")

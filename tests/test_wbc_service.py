@@ -38,13 +38,15 @@ def line_set(path, seconds: float = 2.0) -> None:
 
 @pytest.fixture
 def stack(request, tmp_path):
-    """sim + odom + wbc (+ the replay policy if the test is marked with_policy)."""
+    """sim + odom + wbc (+ the replay policy if the test is marked with_policy; more WBC params with wbc_params)."""
     zero_controller(tmp_path / "ctrl", SPEC)
     policy = None
     if request.node.get_closest_marker("with_policy"):
         line_set(tmp_path / "line.npz")
         policy = {"trajectories": str(tmp_path / "line.npz"), "start_after_s": 2.0}
-    s = WbcStack(tmp_path, {"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5}, policy)
+    extra = request.node.get_closest_marker("wbc_params")
+    s = WbcStack(tmp_path, {"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5, **(extra.kwargs if extra else {})},
+                 policy)
     with s:
         yield s.bus, s.statuses["wbc"], list(s.procs.values())
     for log in s.logs.values():
@@ -120,51 +122,47 @@ def test_stale_odometry_stops_tracking_and_stale_joint_states_damp(stack):
     assert len(tracked) and np.allclose(widths[tracked[0]:], 0.04)
 
 
-def test_after_a_short_stall_the_controller_takes_over_again_after_a_long_one_the_robot_stands(tmp_path):
+@pytest.mark.wbc_params(damp_after_s=5.0)
+def test_after_a_short_stall_the_controller_takes_over_again_after_a_long_one_the_robot_stands(stack):
     """The simulator's process stopped mid-tracking (SIGSTOP: what a starved or preempted process looks like to
     the WBC): joint states go stale, the robot stands on its last joint targets. Back within resume_within_s
     (0.5 s), the controller balances again, holding the TCP where it is; back later, the robot stands until a
     new trajectory comes (damp_after_s raised so that the long stall does not damp)."""
-    zero_controller(tmp_path / "ctrl", SPEC)
-    s = WbcStack(tmp_path, {"controller": str(tmp_path / "ctrl"), "stand_up_s": 0.5, "damp_after_s": 5.0})
-    with s:
-        bus, statuses, sim = s.bus, s.statuses["wbc"], s.procs["sim"]
-        ees: list[msgs.EEState] = []
-        bus.subscriber("ee/state", ees.append)
-        pub = bus.publisher("ee/trajectory")
+    bus, statuses, procs = stack
+    sim = procs[0]
+    ees: list[msgs.EEState] = []
+    bus.subscriber("ee/state", ees.append)
+    pub = bus.publisher("ee/trajectory")
 
-        def stall(seconds: float) -> None:
-            os.kill(sim.pid, signal.SIGSTOP)
-            try:
-                time.sleep(seconds)
-            finally:
-                os.kill(sim.pid, signal.SIGCONT)
+    def stall(seconds: float) -> None:
+        os.kill(sim.pid, signal.SIGSTOP)
+        try:
+            time.sleep(seconds)
+        finally:
+            os.kill(sim.pid, signal.SIGCONT)
 
-        def events() -> list[str]:
-            return [st.last_event for st in statuses]
+    def events() -> list[str]:
+        return [st.last_event for st in statuses]
 
-        wait_for(lambda: latest_metrics(statuses).get("mode") == STAND and ees, 90.0, interval_s=0.2,
-                 what="standing")
-        pub.publish(trajectory_at(ees[-1], seconds=30.0))
-        wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking")
-        stall(0.15)
-        wait_for(lambda: latest_metrics(statuses).get("mode") == HOLD, 10.0, interval_s=0.1,
-                 what="the controller holding after the short stall")
-        assert any(e.startswith("TRACK -> STAND: stale joint states") for e in events()), events()
-        assert any(e.startswith("STAND -> HOLD: inputs fresh again after") for e in events()), events()
-        pub.publish(trajectory_at(ees[-1], seconds=30.0, generation=2))
-        wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking again")
-        resumed = sum(e.startswith("STAND -> HOLD") for e in events())
-        stall(1.2)
-        wait_for(lambda: latest_metrics(statuses).get("mode") == STAND and ees, 10.0, interval_s=0.1,
-                 what="standing after the long stall")
-        n = len(ees)
-        wait_for(lambda: len(ees) > n + 50, 10.0, interval_s=0.1, what="fresh states after the long stall")
-        assert latest_metrics(statuses)["mode"] == STAND
-        assert sum(e.startswith("STAND -> HOLD") for e in events()) == resumed, events()
-        assert all(p.poll() is None for p in s.procs.values())
-    for log in s.logs.values():
-        sys.stderr.write(log)
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND and ees, 90.0, interval_s=0.2, what="standing")
+    pub.publish(trajectory_at(ees[-1], seconds=30.0))
+    wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking")
+    stall(0.15)
+    wait_for(lambda: latest_metrics(statuses).get("mode") == HOLD, 10.0, interval_s=0.1,
+             what="the controller holding after the short stall")
+    assert any(e.startswith("TRACK -> STAND: stale joint states") for e in events()), events()
+    assert any(e.startswith("STAND -> HOLD: inputs fresh again after") for e in events()), events()
+    pub.publish(trajectory_at(ees[-1], seconds=30.0, generation=2))
+    wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking again")
+    resumed = sum(e.startswith("STAND -> HOLD") for e in events())
+    stall(1.2)
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND and ees, 10.0, interval_s=0.1,
+             what="standing after the long stall")
+    n = len(ees)
+    wait_for(lambda: len(ees) > n + 50, 10.0, interval_s=0.1, what="fresh states after the long stall")
+    assert latest_metrics(statuses)["mode"] == STAND
+    assert sum(e.startswith("STAND -> HOLD") for e in events()) == resumed, events()
+    assert all(p.poll() is None for p in procs)
 
 
 @pytest.mark.with_policy

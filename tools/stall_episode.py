@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import signal
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -30,16 +29,15 @@ ROOT = Path(__file__).resolve().parents[1]
 def stalled_episode(service: str, stall_s: float, at_s: float, work: Path, track_s: float = 16.0) -> dict:
     os.environ[launcher.STATE_DIR_ENV] = str(work / "state")
     compose = isolated_copy(ROOT / "compose" / "sim.yaml", work)
-    name = yaml.safe_load(compose.read_text())["name"]
+    doc = yaml.safe_load(compose.read_text())
+    if service not in doc["services"]:
+        raise SystemExit(f"no service {service!r} in compose/sim.yaml: use one of {', '.join(doc['services'])}")
+    name = doc["name"]
     state: dict = {}
 
     def during(t_s: float, watch) -> bool:
         if "stalled_at_s" not in state and t_s > at_s:
-            children = (launcher.read_state(name) or {}).get("children", [])
-            pid = next((c["pid"] for c in children if c["name"] == service), None)
-            if pid is None:
-                raise SystemExit(f"no service {service!r} in compose/sim.yaml: use one of "
-                                 f"{', '.join(c['name'] for c in children)}")
+            pid = launcher.child_pid(name, service)
             os.kill(pid, signal.SIGSTOP)
             try:
                 time.sleep(stall_s)
@@ -71,7 +69,6 @@ def main() -> None:
         else:
             print(f"run {k + 1}: fell {r['fell']}, final mode {r['final_mode']}, pos err {r['pos_err_cm']:.2f} cm; "
                   + " | ".join(e for e in r["wbc_events"] if "STAND" in e or "HOLD" in e), flush=True)
-    sys.exit(0)
 
 
 if __name__ == "__main__":

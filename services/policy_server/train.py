@@ -44,11 +44,12 @@ def _resumable(path: Path, meta: dict):
             or "ema_model" not in prior.state_dicts:
         raise ValueError(f"{path} holds no training state (step, optimiser, EMA) to resume: it is a serving copy "
                          "or another trainer's checkpoint; start a new run in another --out")
+    def settings(policy_cfg, task_name) -> dict:  # the encoder's pretrained file may move between chunks
+        return {**{k: v for k, v in policy_cfg.__dict__.items() if k != "encoder_weights"}, "task_name": task_name}
+
     # Both as the checkpoint reader sees them (a low-dim policy's frame count, e.g., is read from its keys).
-    ours = {k: v for k, v in policy_config(meta, path).__dict__.items() if k != "encoder_weights"}
-    ours["task_name"] = meta["task_name"]
-    theirs = {k: v for k, v in prior.policy_cfg.__dict__.items() if k != "encoder_weights"}
-    theirs["task_name"] = prior.cfg.get("task_name")
+    ours = settings(policy_config(meta, path), meta["task_name"])
+    theirs = settings(prior.policy_cfg, prior.cfg.get("task_name"))
     differ = sorted(k for k in ours if ours[k] != theirs.get(k))
     if differ:
         changes = ", ".join(f"{k}: {theirs.get(k)!r}, now {ours[k]!r}" for k in differ)
@@ -136,8 +137,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     t0, step, losses = time.perf_counter(), start, []
     wall0 = meta["training"]["wall_s"]  # earlier chunks' training time: wall_s counts the whole run
 
-    def checkpoint() -> Path:
-        ema.copy_to(ema_parameters(ema_policy))
+    def checkpoint() -> Path:  # after an evaluation: ema_policy holds the EMA weights
         meta["training"].update(step=step, wall_s=round(wall0 + time.perf_counter() - t0, 2))
         return save_checkpoint(out_dir / "latest.ckpt", policy, meta, ema_policy.state_dict(), opt)
 
@@ -158,7 +158,6 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
         return total / max(1, count)
 
     def action_error() -> dict[str, float]:
-        ema.copy_to(ema_parameters(ema_policy))
         errors = sampled_errors(ema_policy, probe, min(settings.executed_steps, cfg.horizon), device)
         return {f"{probe_name}_{k}": v for k, v in errors.items()}
 
@@ -182,6 +181,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                        "train_loss": sum(losses) / len(losses), "lr": opt.param_groups[0]["lr"]}
                 losses = []
                 if step % eval_every == 0 or stop:
+                    ema.copy_to(ema_parameters(ema_policy))  # once, for the action errors and the checkpoint
                     row["val_loss"] = final_val = validate()
                     final_errors = action_error()
                     row.update(final_errors)

@@ -130,6 +130,12 @@ def read_state(name: str) -> dict[str, Any] | None:
         return None
 
 
+def child_pid(name: str, service: str) -> int | None:
+    """The process id of ``service`` in the running composition ``name`` (None if there is no such child)."""
+    state = read_state(name) or {}
+    return next((c["pid"] for c in state.get("children", []) if c["name"] == service), None)
+
+
 def exited_children(name: str) -> list[dict[str, Any]] | None:
     """The children of composition ``name`` its supervisor saw exit (restarted or not), from its state file;
     None when the supervisor itself is gone."""
