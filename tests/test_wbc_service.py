@@ -122,12 +122,12 @@ def test_stale_odometry_stops_tracking_and_stale_joint_states_damp(stack):
     assert len(tracked) and np.allclose(widths[tracked[0]:], 0.04)
 
 
-@pytest.mark.wbc_params(damp_after_s=5.0)
+@pytest.mark.wbc_params(damp_after_s=5.0, resume_within_s=0.5)
 def test_after_a_short_stall_the_controller_takes_over_again_after_a_long_one_the_robot_stands(stack):
     """The simulator's process stopped mid-tracking (SIGSTOP: what a starved or preempted process looks like to
     the WBC): joint states go stale, the robot stands on its last joint targets. Back within resume_within_s
-    (0.5 s), the controller balances again, holding the TCP where it is; back later, the robot stands until a
-    new trajectory comes (damp_after_s raised so that the long stall does not damp)."""
+    (0.5 s here; off by default), the controller balances again, holding the TCP where it is; back later, the
+    robot stands until a new trajectory comes (damp_after_s raised so that the long stall does not damp)."""
     bus, statuses, procs = stack
     sim = procs[0]
     ees: list[msgs.EEState] = []
