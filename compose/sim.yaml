@@ -27,6 +27,7 @@ services:
     host: local
     run: umi_sim.service:SimService
     restart: on-failure
+    sched: {realtime_priority: 49}  # see wbc
     params:
       backend: mujoco           # one robot on the CPU in real time; "warp" = MuJoCo Warp (many robots, GPU)
       control_latency_s: 0.02   # as in training
@@ -36,6 +37,7 @@ services:
     host: local
     run: umi_odom.service:OdomService
     restart: on-failure
+    sched: {realtime_priority: 48}  # see wbc
     params:
       source: sim
       sim: {latency_s: 0.01}    # the pose latency the WBC is trained with; 0.14 imitates the iPhone
@@ -43,6 +45,10 @@ services:
     host: local
     run: umi_wbc.service:WbcService
     restart: on-failure
+    # The control loop and what feeds it (sim, odom) preempt everything else: on a loaded machine (a policy
+    # sampling on the CPU, a busy CI host) time-sharing let them starve: stale joint states, a 0.25 s gap in
+    # commands, a fall. Needs root or CAP_SYS_NICE; without it they run time-shared and say so.
+    sched: {realtime_priority: 50}
     params:
       controller: default       # the committed controller (services/wbc/controllers/default)
       smoothing_s: 0.1          # a new chunk is blended in over this time

@@ -211,6 +211,8 @@ def test_stack_bench_keeps_the_compose_files_cpu_affinities_in_both_schedules():
                             "sim": {}, "recorder": {"sched": {"realtime_priority": 5}}}}
         _sched_variant(realtime)(doc)
         s = doc["services"]
-        assert s["wbc"]["sched"] == ({"cpus": [1], "realtime_priority": REALTIME["wbc"]} if realtime else {"cpus": [1]})
-        assert s["odom"]["sched"] == {"cpus": [0]} and "sched" not in s["recorder"]
+        for name, cpus in (("wbc", [1]), ("odom", [0])):
+            want = {"cpus": cpus, "realtime_priority": REALTIME[name]} if realtime else {"cpus": cpus}
+            assert s[name]["sched"] == want, (name, s[name])
+        assert "sched" not in s["recorder"]
         assert s["sim"].get("sched") == ({"realtime_priority": REALTIME["sim"]} if realtime else None)

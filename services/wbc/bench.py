@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
 from umi_robots import load_spec
 from umi_traj.rotations import se3_np
@@ -103,10 +104,12 @@ def _time_steps(spec, steps: int, core: int | None) -> dict:
     return out
 
 
-# The two ways the stack bench runs compose/sim.yaml, one after the other: every process time-sharing the cores
-# (the OS default), and the WBC and the simulator (the control path's two ends) at SCHED_FIFO priorities; CPU
-# affinities the compose file gives (sched: cpus) apply to both.
-REALTIME = {"wbc": 50, "sim": 49}
+# The two ways the stack bench runs a composition, one after the other: every process time-sharing the cores
+# (the OS default), and the control loop and what feeds it at the SCHED_FIFO priorities compose/sim.yaml gives
+# them (wbc, sim, odom); CPU affinities the compose file gives (sched: cpus) apply to both.
+REALTIME = {name: svc["sched"]["realtime_priority"]
+            for name, svc in yaml.safe_load(COMPOSE_SIM.read_text())["services"].items()
+            if (svc.get("sched") or {}).get("realtime_priority")}
 
 
 def _sched_variant(realtime: bool):
