@@ -243,7 +243,6 @@ class WbcService(Service):
         tcp = self.rt.tcp_in_task(q, base) if base is not None else None  # once per step: ee/state, checks, obs
         if self._stalled_at_s is not None and state_ok and odom_ok and tcp is not None:
             self._resume_after_stall(tcp, now_s, now_s - self._stalled_at_s)
-        self._take_trajectory(tcp, now_s, odom_ok and state_ok)
         if self.mode == "TRACK" and (why := self.selector.lost()) is not None:
             # Hold where the target is now (not at the end of the last chunk: that may be a second away).
             pos, quat, width = self.buffer.sample([now_s])
@@ -262,6 +261,10 @@ class WbcService(Service):
             self._send_damping()
         if tcp is not None and state_ok:
             self._publish_ee(tcp, js.gripper_width_m)  # after the command: not on the control path
+        # A chunk that came since the last step is checked and blended in after the command, and followed from the
+        # next step on (20 ms later; its waypoints are absolute-time): its parsing and blending take ~0.3 ms hot,
+        # several times that in the stack, and at 10 Hz they fell on every fifth step's control path.
+        self._take_trajectory(tcp, now_s, odom_ok and state_ok)
 
     def _resume_after_stall(self, tcp: np.ndarray, now_s: float, stale_for_s: float) -> None:
         """The inputs are fresh again after a stall that stopped tracking (a starved process, a late network): if
