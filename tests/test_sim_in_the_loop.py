@@ -84,6 +84,9 @@ def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
     assert s["tracked_s"] >= TRACK_S - 0.5
     # Every step compensated (its poses are ~75 ms old, the controller's 10): none declined (the status is 1 Hz).
     assert wbc["poses_compensated"] >= 0.8 * 50.0 * s["tracked_s"] and wbc["poses_not_compensated"] == 0, wbc
+    # Each step's triggering state reaches the compensator after the command, still in order, none lost.
+    assert wbc["compensation_joint_state_out_of_order"] == 0, wbc
+    assert wbc["compensation_joint_states"] >= 0.9 * 200.0 * s["tracked_s"], wbc
     generate("toss", count=1, seed=0, duration_s=TRACK_S).save(tmp_path / "toss.npz")
     offline = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / "toss.npz", episodes=2, episode_s=TRACK_S)
     assert s["pos_err_cm"] <= 1.5 * offline["pos_err_cm"], (s["pos_err_cm"], offline["pos_err_cm"])

@@ -161,6 +161,8 @@ class WbcService(Service):
         self._trained_pose_age_ns = int(float(controller.metadata.get("pose_latency_s", 0.0)) * 1e9)
         self.compensator = Compensator(self.spec, comp) if comp.enabled else None
         self._states_seen = 0
+        self._deferred_state: msgs.JointState | None = None  # the triggering state, its kinematics not yet run
+        self._comp_lock = threading.Lock()  # the compensator sees the joint states in order, from either thread
         if cfg.trigger == "joints/state":
             self.trigger = threading.Event()
             self.state_sub = self.bus.subscriber("joints/state", self._on_state)
@@ -174,10 +176,25 @@ class WbcService(Service):
     # --- inputs ----------------------------------------------------------------------------------------------
     def _on_state(self, msg: msgs.JointState) -> None:
         self._states_seen += 1
-        if self._states_seen % self.cfg.state_decimation == 0:
+        triggers = self._states_seen % self.cfg.state_decimation == 0
+        if triggers:
             self._trigger_ns = time.perf_counter_ns()
             self.trigger.set()
-        if self.compensator is not None:  # after the trigger: the kinematics (~70 us) stay off the control path
+        if self.compensator is None:
+            return
+        with self._comp_lock:
+            self._run_deferred_state()
+            if triggers:
+                # Its kinematics (~70 us hot) would hold the GIL while the step wakes: they run after the step's
+                # command (or before the next state, if that comes first). The step's pose prediction, aimed at
+                # the trained pose age (10 ms), needs the states up to the one before (5 ms old).
+                self._deferred_state = msg
+            else:
+                self.compensator.on_joint_state(msg)
+
+    def _run_deferred_state(self) -> None:
+        msg, self._deferred_state = self._deferred_state, None
+        if msg is not None:
             self.compensator.on_joint_state(msg)
 
     def _on_trajectory(self, msg: msgs.EETrajectory) -> None:
@@ -265,6 +282,9 @@ class WbcService(Service):
         # next step on (20 ms later; its waypoints are absolute-time): its parsing and blending take ~0.3 ms hot,
         # several times that in the stack, and at 10 Hz they fell on every fifth step's control path.
         self._take_trajectory(tcp, now_s, odom_ok and state_ok)
+        if self.compensator is not None:
+            with self._comp_lock:
+                self._run_deferred_state()
 
     def _resume_after_stall(self, tcp: np.ndarray, now_s: float, stale_for_s: float) -> None:
         """The inputs are fresh again after a stall that stopped tracking (a starved process, a late network): if
