@@ -204,7 +204,9 @@ def test_stack_bench_measures_the_control_path_of_both_schedules():
 
 
 def test_stack_bench_keeps_the_compose_files_cpu_affinities_in_both_schedules():
-    from umi_wbc.bench import REALTIME, _sched_variant
+    from umi_wbc.bench import _sched_variant, realtime_priorities
+
+    prio = realtime_priorities()
 
     for realtime in (False, True):
         doc = {"services": {"wbc": {"sched": {"cpus": [1], "realtime_priority": 10}}, "odom": {"sched": {"cpus": [0]}},
@@ -212,7 +214,7 @@ def test_stack_bench_keeps_the_compose_files_cpu_affinities_in_both_schedules():
         _sched_variant(realtime)(doc)
         s = doc["services"]
         for name, cpus in (("wbc", [1]), ("odom", [0])):
-            want = {"cpus": cpus, "realtime_priority": REALTIME[name]} if realtime else {"cpus": cpus}
+            want = {"cpus": cpus, "realtime_priority": prio[name]} if realtime else {"cpus": cpus}
             assert s[name]["sched"] == want, (name, s[name])
         assert "sched" not in s["recorder"]
-        assert s["sim"].get("sched") == ({"realtime_priority": REALTIME["sim"]} if realtime else None)
+        assert s["sim"].get("sched") == ({"realtime_priority": prio["sim"]} if realtime else None)

@@ -107,17 +107,20 @@ def _time_steps(spec, steps: int, core: int | None) -> dict:
 # The two ways the stack bench runs a composition, one after the other: every process time-sharing the cores
 # (the OS default), and the control loop and what feeds it at the SCHED_FIFO priorities compose/sim.yaml gives
 # them (wbc, sim, odom); CPU affinities the compose file gives (sched: cpus) apply to both.
-REALTIME = {name: svc["sched"]["realtime_priority"]
+def realtime_priorities() -> dict[str, int]:
+    return {name: svc["sched"]["realtime_priority"]
             for name, svc in yaml.safe_load(COMPOSE_SIM.read_text())["services"].items()
             if (svc.get("sched") or {}).get("realtime_priority")}
 
 
 def _sched_variant(realtime: bool):
+    priorities = realtime_priorities() if realtime else {}
+
     def edit(doc: dict) -> None:
         for name, svc in doc["services"].items():
             sched = {k: v for k, v in (svc.pop("sched", None) or {}).items() if k != "realtime_priority"}
-            if realtime and name in REALTIME:
-                sched["realtime_priority"] = REALTIME[name]
+            if name in priorities:
+                sched["realtime_priority"] = priorities[name]
             if sched:  # the compose file's CPU affinities (cpus:) stay in both runs: only the policy differs
                 svc["sched"] = sched
     return edit
