@@ -7,8 +7,6 @@ depending on a trained network (tracking quality is issue 5's sim-in-the-loop te
 
 from __future__ import annotations
 
-import os
-import signal
 import sys
 import time
 
@@ -20,6 +18,7 @@ from umi_core import msgs
 from umi_robots import load_spec
 from umi_traj.rotations import quat_angle
 from umi_traj.trajset import TrajectorySet, default_meta
+from umi_wbc.simloop import stall_process
 from umi_wbc.stack import WbcStack, zero_controller
 
 SPEC = load_spec()
@@ -134,20 +133,13 @@ def test_after_a_short_stall_the_controller_takes_over_again_after_a_long_one_th
     bus.subscriber("ee/state", ees.append)
     pub = bus.publisher("ee/trajectory")
 
-    def stall(seconds: float) -> None:
-        os.kill(sim.pid, signal.SIGSTOP)
-        try:
-            time.sleep(seconds)
-        finally:
-            os.kill(sim.pid, signal.SIGCONT)
-
     def events() -> list[str]:
         return [st.last_event for st in statuses]
 
     wait_for(lambda: latest_metrics(statuses).get("mode") == STAND and ees, 90.0, interval_s=0.2, what="standing")
     pub.publish(trajectory_at(ees[-1], seconds=30.0))
     wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking")
-    stall(0.15)
+    stall_process(sim.pid, 0.15)
     wait_for(lambda: latest_metrics(statuses).get("mode") == HOLD, 10.0, interval_s=0.1,
              what="the controller holding after the short stall")
     assert any(e.startswith("TRACK -> STAND: stale joint states") for e in events()), events()
@@ -155,7 +147,7 @@ def test_after_a_short_stall_the_controller_takes_over_again_after_a_long_one_th
     pub.publish(trajectory_at(ees[-1], seconds=30.0, generation=2))
     wait_for(lambda: latest_metrics(statuses).get("mode") == TRACK, 10.0, interval_s=0.1, what="tracking again")
     resumed = sum(e.startswith("STAND -> HOLD") for e in events())
-    stall(1.2)
+    stall_process(sim.pid, 1.2)
     wait_for(lambda: latest_metrics(statuses).get("mode") == STAND and ees, 10.0, interval_s=0.1,
              what="standing after the long stall")
     n = len(ees)

@@ -13,36 +13,26 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import tempfile
-import time
 from pathlib import Path
 
-import yaml
-
 from umi_core import launcher
-from umi_wbc.simloop import isolated_copy, run_episode
+from umi_wbc.simloop import isolated_copy, run_episode, stall_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def stalled_episode(service: str, stall_s: float, at_s: float, work: Path, track_s: float = 16.0) -> dict:
     os.environ[launcher.STATE_DIR_ENV] = str(work / "state")
-    compose = isolated_copy(ROOT / "compose" / "sim.yaml", work)
-    doc = yaml.safe_load(compose.read_text())
+    doc: dict = {}
+    compose = isolated_copy(ROOT / "compose" / "sim.yaml", work, doc.update)  # the copy as written
     if service not in doc["services"]:
         raise SystemExit(f"no service {service!r} in compose/sim.yaml: use one of {', '.join(doc['services'])}")
-    name = doc["name"]
     state: dict = {}
 
     def during(t_s: float, watch) -> bool:
         if "stalled_at_s" not in state and t_s > at_s:
-            pid = launcher.child_pid(name, service)
-            os.kill(pid, signal.SIGSTOP)
-            try:
-                time.sleep(stall_s)
-            finally:
-                os.kill(pid, signal.SIGCONT)
+            stall_process(launcher.child_pid(doc["name"], service), stall_s)
             state["stalled_at_s"] = t_s
         return t_s > track_s
 

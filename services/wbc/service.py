@@ -76,9 +76,8 @@ class WbcService(Service):
         state_timeout_s: float = 0.05
         odom_timeout_s: float = 0.2
         damp_after_s: float = 1.0
-        # Off by default: a fresh-clone CI run on a starved VM (86c8e22) fell in four sim-in-the-loop tests with it
-        # at 0.5 s, cycling STAND -> HOLD -> TRACK (each resetting the controller's action history) where it had
-        # stood before; not understood yet (docs/wbc_service.md).
+        # Off by default until it is measured to help: a starved CI run fell with it on (86c8e22) and, later,
+        # with it off (85e4918): the load, not the resume (docs/wbc_service.md).
         resume_within_s: float = Field(0.0, ge=0.0, description="inputs stale while tracking for no longer than "
                                        "this: when they are fresh again the controller takes over (HOLD where the "
                                        "TCP is); 0 = stand until the next trajectory")
@@ -193,6 +192,7 @@ class WbcService(Service):
                 self.compensator.on_joint_state(msg)
 
     def _run_deferred_state(self) -> None:
+        """The held-back triggering state into the compensator (the caller holds _comp_lock)."""
         msg, self._deferred_state = self._deferred_state, None
         if msg is not None:
             self.compensator.on_joint_state(msg)

@@ -16,6 +16,8 @@ last target's end, like `umi wbc eval` averages over an episode's steps.
 from __future__ import annotations
 
 import math
+import os
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -184,6 +186,16 @@ def plot_episode(ep: Episode, png: Path, title: str = "") -> Path:
 
 
 # --- running one --------------------------------------------------------------------------------------------
+def stall_process(pid: int, seconds: float) -> None:
+    """Freeze a process for ``seconds`` (SIGSTOP ... SIGCONT): what a starved or preempted service looks like to
+    the others."""
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(seconds)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
 def isolated_copy(compose: str | Path, work_dir: Path, edit: Callable[[dict], None] | None = None) -> Path:
     """A copy of a one-host sim composition on a free router port, with its own name and robot (so it does not
     meet a stack the user runs); ``edit`` may change the parsed document first. The launcher's state dir is the
