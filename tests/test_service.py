@@ -160,6 +160,30 @@ def test_trigger_loop_steps_on_the_trigger_and_on_a_missed_one():
     assert loop.wait(stop) is None
 
 
+
+def test_trigger_loop_prepares_before_the_expected_trigger_and_not_after_it():
+    import threading
+    import time as _time
+
+    from umi_core.service import TriggerLoop
+
+    trigger = threading.Event()
+    prepared: list[float] = []
+    loop = TriggerLoop(50.0, trigger, prepare=lambda: prepared.append(_time.monotonic()), prepare_lead_s=0.005)
+    trigger.set()
+    first = loop.wait()
+    assert first is not None and prepared == []  # no trigger seen before: nothing to expect yet
+    threading.Timer(0.019, trigger.set).start()  # the next one one period (20 ms) later, a hair early
+    assert loop.wait() is not None and loop.overruns == 0
+    assert len(prepared) == 1
+    # 5 ms before it was due: 15 ms after the first (timer resolution allows a little late, never early)
+    assert 0.0145 <= prepared[0] - first.now_s <= 0.019, prepared[0] - first.now_s
+    threading.Timer(0.002, trigger.set).start()  # this one comes before the warm-up's time: no warm-up
+    assert loop.wait() is not None and len(prepared) == 1
+    t0 = _time.monotonic()
+    assert loop.wait() is not None and loop.overruns == 1  # none came: the timeout still counts from the start
+    assert 0.025 <= _time.monotonic() - t0 <= 0.045 and len(prepared) == 2
+
 def test_events_that_differ_only_in_their_numbers_are_logged_once(caplog):
     """A policy whose every chunk (10 Hz) is refused with another distance logs the first refusal, not ten a second;
     another kind of event still gets its line."""

@@ -56,6 +56,11 @@ def test_the_one_call_step_equals_observation_then_policy(backend):
         q = rt.step(x)
         np.testing.assert_allclose(rt.last_action, eager, atol=1e-5)
         np.testing.assert_allclose(q, np.clip(rt.default_q + 0.25 * eager, rt.q_lo, rt.q_hi), atol=1e-5)
+        # The warm-up before the next trigger (WbcService.prepare_step) reruns the last step: it changes nothing
+        # the next step reads, so the assertions above hold for that step too.
+        action = rt.last_action.copy()
+        rt.warm_up(x.q_rad + 0.1)
+        assert np.array_equal(rt.last_action, action)
 
 
 def test_compute_bench_reports_the_issue_keys():

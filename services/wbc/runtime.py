@@ -166,6 +166,14 @@ class WbcRuntime:
         mujoco.mj_kinematics(self.model.mj, d)
         return se3_np(d.site_xmat[self._tcp].reshape(3, 3), d.site_xpos[self._tcp])
 
+    def warm_up(self, q_rad: np.ndarray) -> None:
+        """The step's kinematics and network once more on the last inputs, results unused (the network's bound
+        buffers still hold the last step's values; its output is copied out in step(), so redoing it changes
+        nothing): what the next step will run is then in this core's caches (WbcService.prepare_step)."""
+        self.tcp_in_base(q_rad)
+        if self.backend == "onnx":
+            self._sess.run_with_iobinding(self._binding)
+
     def tcp_in_task(self, q_rad: np.ndarray, base_in_task: np.ndarray) -> np.ndarray:
         return base_in_task @ self.tcp_in_base(q_rad)
 

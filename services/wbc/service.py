@@ -90,6 +90,10 @@ class WbcService(Service):
             "joints/state", description="step on every state_decimation-th joint state (fresh state, as in "
             "training, where the policy acts right after a physics step), or on this process's own clock")
         state_decimation: int = Field(4, ge=1, description="joint states per control step (200 Hz / 50 Hz)")
+        warm_up_lead_s: float = Field(0.002, ge=0.0, description="with the joint-state trigger: this long before "
+                                      "the next one is due, run the step's kinematics, network and preview "
+                                      "sampling on the last inputs (results unused), so the step finds them in "
+                                      "the caches; 0 = off")
         pose_compensation: CompensationConfig = Field(
             default_factory=lambda: CompensationConfig(enabled=True), description="forward-integrate odom/pose "
             "from its stamp to the age the controller was trained with (its pose_latency_s), with the joint "
@@ -160,10 +164,12 @@ class WbcService(Service):
         self._trained_pose_age_ns = int(float(controller.metadata.get("pose_latency_s", 0.0)) * 1e9)
         self.compensator = Compensator(self.spec, comp) if comp.enabled else None
         self._states_seen = 0
+        self._last_q: np.ndarray | None = None  # the last step's joint positions (prepare_step warms up on them)
         self._deferred_state: msgs.JointState | None = None  # the triggering state, its kinematics not yet run
         self._comp_lock = threading.Lock()  # the compensator sees the joint states in order, from either thread
         if cfg.trigger == "joints/state":
             self.trigger = threading.Event()
+            self.prepare_lead_s = cfg.warm_up_lead_s
             self.state_sub = self.bus.subscriber("joints/state", self._on_state)
         else:
             self.state_sub = self.bus.subscriber(
@@ -248,7 +254,7 @@ class WbcService(Service):
             return
         if self._hold_width_m is None:
             self._hold_width_m = float(js.gripper_width_m)
-        q = np.asarray(js.position_rad)
+        q = self._last_q = np.asarray(js.position_rad)
         self._state_stamp_ns = js.header.stamp_ns
         if self.mode == "DAMP" and state_ok:
             self._stand_from_q = q.copy()
@@ -285,6 +291,13 @@ class WbcService(Service):
         if self.compensator is not None:
             with self._comp_lock:
                 self._run_deferred_state()
+
+    def prepare_step(self) -> None:
+        # Measured in the stack (docs/wbc_service.md, "Warming up before the trigger"): the network ran ~2x faster
+        # right after a first run than after the wait between steps.
+        if self.mode in CONTROLLED and self._last_q is not None and not self.buffer.empty:
+            self.rt.warm_up(self._last_q)
+            self.buffer.sample_rotations(now_ns() * 1e-9 + self.prepare_lead_s + self.target_times_s)
 
     def _resume_after_stall(self, tcp: np.ndarray, now_s: float, stale_for_s: float) -> None:
         """The inputs are fresh again after a stall that stopped tracking (a starved process, a late network): if

@@ -24,6 +24,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -122,12 +123,17 @@ class TriggerLoop:
     rate_hz as the expected rate: with no trigger for 1.5 periods it steps anyway (an overrun), so the service
     still notices stale inputs. Same interface as RateLoop; its jitter is |period - 1 / rate_hz|."""
 
-    def __init__(self, rate_hz: float, trigger: threading.Event, window: int = 1024):
+    def __init__(self, rate_hz: float, trigger: threading.Event, window: int = 1024,
+                 prepare: Callable[[], None] | None = None, prepare_lead_s: float = 0.0):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         self.rate_hz = rate_hz
         self.period_s = 1.0 / rate_hz
         self.trigger = trigger
+        # prepare() runs prepare_lead_s before the trigger is next expected (one period after the last), unless
+        # it came already: a service warms the code and data its step will touch (Service.prepare_step).
+        self._prepare = prepare if prepare_lead_s > 0 else None
+        self._prepare_lead_s = prepare_lead_s
         self.overruns = 0
         self._index = 0
         self._last: float | None = None
@@ -136,7 +142,14 @@ class TriggerLoop:
         self._n = 0
 
     def wait(self, stop: threading.Event | None = None) -> Tick | None:
-        fired = self.trigger.wait(1.5 * self.period_s)
+        timeout_s = 1.5 * self.period_s
+        if self._prepare is not None and self._last is not None:
+            start = time.monotonic()
+            until_s = self._last + self.period_s - self._prepare_lead_s - start
+            if until_s > 0 and not self.trigger.wait(until_s):
+                self._prepare()
+            timeout_s = max(0.0, start + timeout_s - time.monotonic())
+        fired = self.trigger.wait(timeout_s)
         self.trigger.clear()
         if stop is not None and stop.is_set():
             return None
@@ -182,6 +195,7 @@ class Service:
         self.loop: RateLoop | TriggerLoop | None = None
         # Set in setup() (and .set() from a subscription callback) to step on an input's arrival, not a clock.
         self.trigger: threading.Event | None = None
+        self.prepare_lead_s = 0.0  # > 0 (set in setup(), with a trigger): prepare_step() runs that long before it
         self.setup_done = False  # set when setup() has returned; the status reporter asks for metrics() only then
 
     # --- hooks -------------------------------------------------------------------------------------------------
@@ -190,6 +204,11 @@ class Service:
 
     def step(self, tick: Tick) -> None:
         """One iteration of the main loop (only called when Config.rate_hz is set)."""
+
+    def prepare_step(self) -> None:
+        """With a trigger: called ``prepare_lead_s`` before the next trigger is expected, when that is > 0. Run
+        the step's heaviest code here on the last inputs, without effects: right after a wait it runs several
+        times slower than hot (its caches taken by other processes), and this moves that cost off the step."""
 
     def teardown(self) -> None:
         """Release what setup() took. Publishers/subscribers and the session are closed by the runtime."""
@@ -219,7 +238,8 @@ class Service:
             self.state = State.STATE_RUNNING
             if self.cfg.rate_hz:
                 self.loop = (RateLoop(self.cfg.rate_hz) if self.trigger is None
-                             else TriggerLoop(self.cfg.rate_hz, self.trigger))
+                             else TriggerLoop(self.cfg.rate_hz, self.trigger, prepare=self.prepare_step,
+                                              prepare_lead_s=self.prepare_lead_s))
                 while not self.stop_event.is_set():
                     tick = self.loop.wait(self.stop_event)
                     if tick is None:
