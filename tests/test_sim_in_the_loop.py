@@ -84,6 +84,8 @@ def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
     assert s["tracked_s"] >= TRACK_S - 0.5
     # Every step compensated (its poses are ~75 ms old, the controller's 10): none declined (the status is 1 Hz).
     assert wbc["poses_compensated"] >= 0.8 * 50.0 * s["tracked_s"] and wbc["poses_not_compensated"] == 0, wbc
+    # The warm-up before each expected trigger ran (most steps: a late trigger skips it), and never failed.
+    assert wbc["warm_ups"] >= 0.5 * 50.0 * s["tracked_s"] and wbc["warm_up_errors"] == 0, wbc
     # Each step's triggering state reaches the compensator after the command, still in order, none lost.
     assert wbc["compensation_joint_state_out_of_order"] == 0, wbc
     assert wbc["compensation_joint_states"] >= 0.9 * 200.0 * s["tracked_s"], wbc

@@ -145,7 +145,7 @@ class WbcService(Service):
         self._stalled_at_s: float | None = None  # when a stall of TRACK or HOLD made it STAND: resumable
         self.counts = {"commands": 0, "trajectories": 0, "rejected_trajectories": 0, "stale_state": 0,
                        "stale_odom": 0, "non_finite_actions": 0, "wrong_joint_order": 0,
-                       "poses_compensated": 0, "poses_not_compensated": 0}
+                       "poses_compensated": 0, "poses_not_compensated": 0, "warm_ups": 0, "warm_up_errors": 0}
         self.last_pos_err_m = float("nan")
         # The WBC's part of the control path, per tracking step, the last 500 (10 s): the trigger's wake-up
         # (joint state handed over by Zenoh's thread -> this step begins), this step's work until the command
@@ -296,8 +296,12 @@ class WbcService(Service):
         # Measured in the stack (docs/wbc_service.md, "Warming up before the trigger"): the network ran ~2x faster
         # right after a first run than after the wait between steps.
         if self.mode in CONTROLLED and self._last_q is not None and not self.buffer.empty:
-            self.rt.warm_up(self._last_q)
-            self.buffer.sample_rotations(now_ns() * 1e-9 + self.prepare_lead_s + self.target_times_s)
+            try:
+                self.rt.warm_up(self._last_q)
+                self.buffer.sample_rotations(now_ns() * 1e-9 + self.prepare_lead_s + self.target_times_s)
+                self.counts["warm_ups"] += 1
+            except Exception:  # only a warm-up: counted, and the step runs (and reports) whatever is wrong
+                self.counts["warm_up_errors"] += 1
 
     def _resume_after_stall(self, tcp: np.ndarray, now_s: float, stale_for_s: float) -> None:
         """The inputs are fresh again after a stall that stopped tracking (a starved process, a late network): if
