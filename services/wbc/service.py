@@ -164,7 +164,6 @@ class WbcService(Service):
         self._trained_pose_age_ns = int(float(controller.metadata.get("pose_latency_s", 0.0)) * 1e9)
         self.compensator = Compensator(self.spec, comp) if comp.enabled else None
         self._states_seen = 0
-        self._last_q: np.ndarray | None = None  # the last step's joint positions (prepare_step warms up on them)
         self._deferred_state: msgs.JointState | None = None  # the triggering state, its kinematics not yet run
         self._comp_lock = threading.Lock()  # the compensator sees the joint states in order, from either thread
         if cfg.trigger == "joints/state":
@@ -254,7 +253,7 @@ class WbcService(Service):
             return
         if self._hold_width_m is None:
             self._hold_width_m = float(js.gripper_width_m)
-        q = self._last_q = np.asarray(js.position_rad)
+        q = np.asarray(js.position_rad)
         self._state_stamp_ns = js.header.stamp_ns
         if self.mode == "DAMP" and state_ok:
             self._stand_from_q = q.copy()
@@ -294,10 +293,11 @@ class WbcService(Service):
 
     def prepare_step(self) -> None:
         # Measured in the stack (docs/wbc_service.md, "Warming up before the trigger"): the network ran ~2x faster
-        # right after a first run than after the wait between steps.
-        if self.mode in CONTROLLED and self._last_q is not None and not self.buffer.empty:
+        # right after a first run than after the wait between steps. On the latest joint state: any one will do.
+        js = self.state_sub.latest
+        if self.mode in CONTROLLED and js is not None and not self.buffer.empty:
             try:
-                self.rt.warm_up(self._last_q)
+                self.rt.warm_up(np.asarray(js.position_rad))
                 self.buffer.sample_rotations(now_ns() * 1e-9 + self.prepare_lead_s + self.target_times_s)
                 self.counts["warm_ups"] += 1
             except Exception:  # only a warm-up: counted, and the step runs (and reports) whatever is wrong
