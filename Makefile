@@ -7,14 +7,16 @@ BIN := $(VENV)/bin
 # Extras the tests need: the simulator (MuJoCo, MuJoCo Warp on the CPU), the robot side (odometry's Socket.IO),
 # WBC training (rsl-rl, trajectory importers) and the diffusion policy's model (diffusers; no timm, see pyproject).
 TEST_EXTRAS ?= dev,sim,robot,train,policy
-# Debian packages for headless rendering of the wrist camera (EGL with Mesa's software rasteriser).
-APT_PACKAGES ?= libegl1 libegl-mesa0 libgl1-mesa-dri
+# Debian packages: headless rendering of the wrist camera (EGL with Mesa's software rasteriser); a C compiler for
+# the bus hot path (umi_core._wire).
+APT_PACKAGES ?= libegl1 libegl-mesa0 libgl1-mesa-dri gcc
 
 STAMP := $(VENV)/.installed-$(TEST_EXTRAS)
 
 .PHONY: demo test venv apt proto lint clean
 
-$(STAMP): pyproject.toml Makefile
+# _wire.c: pip install compiles it (the bus hot path, optional); an edit must rebuild it.
+$(STAMP): pyproject.toml Makefile src/umi_core/_wire.c
 	@if [ -n "$(APT_PACKAGES)" ]; then \
 	  missing=$$(for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	  if [ -n "$$missing" ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi; \
@@ -44,4 +46,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests tools services robots
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache src/umi_core/_wire*.so

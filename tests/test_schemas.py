@@ -72,7 +72,7 @@ def test_wire_prefilter_never_misses_a_non_finite_value(q, tau, gyro, gripper, s
     # Skipping the header (no floats in it) must not hide anything either.
     start = after_header(payload)
     assert start == (2 + payload[1] if m.HasField("header") else 0)
-    assert is_finite_wire(m, payload, start) == finite
+    assert is_finite_wire(m, payload, skip_header=True) == finite
     if not finite:
         assert payload_may_be_non_finite(payload, start, doubles_only=True)
 

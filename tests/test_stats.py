@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from umi_core import msgs
 from umi_core.stats import StreamStatsTracker
 
 
 def _feed(tracker, seqs, source="wbc", sent_ns=1_000, receive_ns=3_000, offset_ns=0):
     for seq in seqs:
-        tracker.on_message(msgs.Header(seq=seq, sent_ns=sent_ns, host="robot", source=source), receive_ns, offset_ns)
+        tracker.on_message(sent_ns, seq, ("robot", source), receive_ns, offset_ns)
 
 
 def test_losses_are_counted_from_sequence_gaps_per_publisher():

@@ -15,7 +15,7 @@ import zenoh
 
 from umi_core.bench import free_port, joint_state_sample
 from umi_core.bus import Bus, zenoh_config
-from umi_core.checks import after_header, finite_check, wire_finite_check
+from umi_core.checks import COMPILED, finite_check, wire_finite_check
 
 
 class _Sample:
@@ -39,16 +39,16 @@ def main() -> None:
         sub = sub_bus.subscriber("joints/state", callback=lambda _m: None)
         sample = _Sample(payload, pub.stream.encoding)
         walk = finite_check(msg.DESCRIPTOR)
-        scan = wire_finite_check(msg.DESCRIPTOR)
-        start = after_header(payload)
+        scan = wire_finite_check(msg.DESCRIPTOR, skip_header=True)
         cases = {
             "finiteness: field walk": lambda: walk(msg),
-            "finiteness: byte scan": lambda: scan(msg, payload, start),
+            "finiteness: byte scan": lambda: scan(msg, payload),
             "typed publish": lambda: pub.publish(msg),
             "raw put": lambda: raw.put(payload),
             "typed receive (callback)": lambda: sub._on_sample(sample),
         }
-        print(f"JointState {len(payload)} B; best of 7 x 2000 calls")
+        print(f"JointState {len(payload)} B; best of 7 x 2000 calls; byte-level hot path "
+              f"{'compiled (umi_core._wire)' if COMPILED else 'in Python (umi_core._wire not built)'}")
         for name, fn in cases.items():
             best_us = min(timeit.repeat(fn, number=2000, repeat=7)) / 2000 * 1e6
             print(f"  {name:26s} {best_us:6.2f} us")

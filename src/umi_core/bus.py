@@ -24,7 +24,7 @@ import zenoh
 from google.protobuf.message import DecodeError, Message
 
 from umi_core import streams as registry
-from umi_core.checks import after_header, wire_finite_check
+from umi_core.checks import COMPILED, read_header, wire_check_parts, wire_finite_check
 from umi_core.clock import SKEW_NS, ClockSync, default_host_id
 from umi_core.logutil import RateLimitedLog
 from umi_core.netem import Netem, NetemLink
@@ -75,8 +75,10 @@ class Publisher(Generic[M]):
         self.key = key
         self._bus = bus
         self._msg_type = stream.msg_type
-        self._finite = wire_finite_check(stream.msg_type.DESCRIPTOR)
         self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
+        # The finiteness check, inlined on the hot path: not scan(payload, doubles_only) or walk(msg).
+        self._scan, self._walk, self._doubles_only = (
+            wire_check_parts(stream.msg_type.DESCRIPTOR, skip_header=self._has_header) or (None, None, False))
         self._encoding = zenoh.Encoding(stream.encoding)
         qos = stream.qos
         self._zpub = bus.session.declare_publisher(
@@ -114,8 +116,8 @@ class Publisher(Generic[M]):
             elif not header.stamp_ns:
                 header.stamp_ns = sent_ns
         payload = msg.SerializeToString()
-        finite = self._finite
-        if finite is not None and not finite(msg, payload, after_header(payload) if self._has_header else 0):
+        walk = self._walk
+        if walk is not None and self._scan(payload, self._doubles_only) and not walk(msg):
             self.rejected += 1
             _rl.warning(f"reject:{self.key}", "refused to publish a non-finite %s on %s", self.stream.schema, self.key)
             return False
@@ -144,8 +146,10 @@ class Subscriber(Generic[M]):
         self._bus = bus
         self._msg_type = stream.msg_type
         self._encoding = zenoh.Encoding(stream.encoding)
-        self._finite = wire_finite_check(stream.msg_type.DESCRIPTOR)
         self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
+        # The finiteness check, inlined on the hot path: not scan(payload, doubles_only) or walk(msg).
+        self._scan, self._walk, self._doubles_only = (
+            wire_check_parts(stream.msg_type.DESCRIPTOR, skip_header=self._has_header) or (None, None, False))
         self._callback = callback
         self._latest: M | None = None
         self._cv = threading.Condition()
@@ -187,15 +191,20 @@ class Subscriber(Generic[M]):
             except DecodeError as exc:
                 self._drop(UNDECODABLE, f"not a valid {self.stream.schema} ({exc})")
                 return
-            finite = self._finite
-            if finite is not None and not finite(msg, payload, after_header(payload) if self._has_header else 0):
+            walk = self._walk
+            if walk is not None and self._scan(payload, self._doubles_only) and not walk(msg):
                 self._drop(NON_FINITE, f"a {self.stream.schema} with a NaN or infinite value")
                 return
             if self._has_header:
-                header = msg.header
-                host = header.host
+                # From the payload's bytes where compiled: cheaper than four reads of the decoded header (in
+                # Python, dearer: the header would be decoded twice).
+                fields = read_header(payload) if COMPILED else None
+                if fields is None:  # not compiled, or a header not leading the payload (another encoder's order)
+                    h = msg.header
+                    fields = h.sent_ns, h.seq, h.source, h.host
+                sent_ns, seq, source, host = fields
                 offset_ns = 0 if host == self._own_host else self._clock.offset_ns(host)
-                self.stats.on_message(header, receive_ns, offset_ns)
+                self.stats.on_message(sent_ns, seq, (host, source), receive_ns, offset_ns)
             else:
                 self.stats.received += 1
             self._latest = msg
@@ -244,7 +253,7 @@ class Server:
             except DecodeError:
                 self._refuse(query, f"the request is not a valid {self.endpoint.request_type.__name__}")
                 return
-            if self._finite is not None and not self._finite(request, payload, 0):
+            if self._finite is not None and not self._finite(request, payload):
                 self._refuse(query, "the request holds a NaN or infinite value")
                 return
             try:

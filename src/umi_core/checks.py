@@ -2,7 +2,8 @@
 
 A subscriber drops, and a publisher refuses, any message with a NaN or infinite float anywhere in it: nothing
 non-finite travels towards the actuators. The check walks only the float fields of a type (found once from its
-descriptor), so it costs a few microseconds for a JointState.
+descriptor), so it costs a few microseconds for a JointState. The bus hot path first runs a byte scan of the
+serialised payload (below), compiled where it could be built (src/umi_core/_wire.c).
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ import math
 from collections.abc import Callable, Iterable
 
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
-from google.protobuf.message import Message
+from google.protobuf.message import DecodeError, Message
+
+from umi_core.msgs import Header as _Header
 
 Check = Callable[[Message], bool]
 
@@ -113,27 +116,77 @@ def after_header(payload: bytes) -> int:
     return 0
 
 
-WireCheck = Callable[[Message, bytes, int], bool]
+def body_may_be_non_finite(payload: bytes, doubles_only: bool = False) -> bool:
+    """``payload_may_be_non_finite`` past a leading Header (which holds no floats)."""
+    return payload_may_be_non_finite(payload, after_header(payload), doubles_only)
 
 
-def wire_finite_check(descriptor: Descriptor) -> WireCheck | None:
-    """``check(msg, payload, start)``: whether ``msg``, serialised as ``payload`` (floats only from ``start`` on),
-    is finite: the byte scan first, the field walk only where the scan cannot rule a non-finite value out.
+def read_header(payload: bytes) -> tuple[int, int, str, str] | None:
+    """``(sent_ns, seq, source, host)`` of a leading Header (length < 128), or None where there is none or it
+    does not decode: then the caller reads the decoded message's header."""
+    end = after_header(payload)
+    if not end or end > len(payload):
+        return None
+    try:
+        h = _Header.FromString(payload[2:end])
+    except DecodeError:
+        return None
+    return h.sent_ns, h.seq, h.source, h.host
+
+
+# The four byte-level functions above, compiled (src/umi_core/_wire.c, built by `pip install`; optional): on the
+# bus hot path they take a few µs of a round trip instead of ~25 (docs/bus.md). The Python ones stay as the
+# reference (tests/test_checks.py holds both to the same answers) and as the fallback where nothing was built.
+PYTHON_WIRE = {"after_header": after_header, "payload_may_be_non_finite": payload_may_be_non_finite,
+               "body_may_be_non_finite": body_may_be_non_finite, "read_header": read_header}
+try:
+    from umi_core import _wire
+except ImportError:  # not built (no C compiler, or a source tree on PYTHONPATH): the Python versions serve
+    _wire = None
+else:
+    after_header = _wire.after_header  # noqa: F811
+    payload_may_be_non_finite = _wire.payload_may_be_non_finite  # noqa: F811
+    body_may_be_non_finite = _wire.body_may_be_non_finite  # noqa: F811
+    read_header = _wire.read_header  # noqa: F811
+COMPILED = _wire is not None
+
+WireCheck = Callable[[Message, bytes], bool]
+Scan = Callable[[bytes, bool], bool]
+
+
+def _scan_all(payload: bytes, doubles_only: bool) -> bool:
+    return payload_may_be_non_finite(payload, 0, doubles_only)
+
+
+def wire_check_parts(descriptor: Descriptor, skip_header: bool = False) -> tuple[Scan, Check, bool] | None:
+    """``(scan, walk, doubles_only)``, the parts of ``wire_finite_check`` for a hot path that inlines them
+    (a Python call less per message): finite = ``not scan(payload, doubles_only) or walk(msg)``.
     None if the type has no floats."""
     walk = finite_check(descriptor)
     if walk is None:
         return None
-    doubles_only = not _has_float32(descriptor)
+    # skip_header only for types with a Header as field 1: in another type, a field 1 may hold floats.
+    return (body_may_be_non_finite if skip_header else _scan_all), walk, not _has_float32(descriptor)
 
-    def check(msg: Message, payload: bytes, start: int) -> bool:
-        return not payload_may_be_non_finite(payload, start, doubles_only) or walk(msg)
+
+def wire_finite_check(descriptor: Descriptor, skip_header: bool = False) -> WireCheck | None:
+    """``check(msg, payload)``: whether ``msg``, serialised as ``payload``, is finite: the byte scan first (past a
+    leading Header with ``skip_header``), the field walk only where the scan cannot rule a non-finite value out.
+    None if the type has no floats."""
+    parts = wire_check_parts(descriptor, skip_header)
+    if parts is None:
+        return None
+    scan, walk, doubles_only = parts
+
+    def check(msg: Message, payload: bytes) -> bool:
+        return not scan(payload, doubles_only) or walk(msg)
 
     return check
 
 
-def is_finite_wire(msg: Message, payload: bytes, start: int = 0) -> bool:
-    check = wire_finite_check(msg.DESCRIPTOR)
-    return True if check is None else check(msg, payload, start)
+def is_finite_wire(msg: Message, payload: bytes, skip_header: bool = False) -> bool:
+    check = wire_finite_check(msg.DESCRIPTOR, skip_header)
+    return True if check is None else check(msg, payload)
 
 
 def is_finite(msg: Message) -> bool:

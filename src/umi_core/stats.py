@@ -57,8 +57,10 @@ class StreamStatsTracker:
         self.dropped: dict[str, int] = {}
         self._last_seq: dict[tuple[str, str], int] = {}
 
-    def on_message(self, header: msgs.Header, receive_ns: int, offset_ns: int | None) -> None:
-        """Count one good message; ``offset_ns`` = sender clock - our clock (None while unknown)."""
+    def on_message(self, sent_ns: int, seq: int, publisher: tuple[str, str], receive_ns: int,
+                   offset_ns: int | None) -> None:
+        """Count one good message (its header's sent_ns and seq; publisher = (host, source));
+        ``offset_ns`` = sender clock - our clock (None while unknown)."""
         # Kept to a few operations: this runs for every sample, in Zenoh's callback thread.
         n = self.received
         self.received = n + 1
@@ -66,10 +68,8 @@ class StreamStatsTracker:
         if offset_ns is not None:
             # sent_ns is on the sender's clock: sender = local + offset, so local send time = sent - offset.
             n = self._n_latency
-            self._latency_ns[n % self._window] = receive_ns - header.sent_ns + offset_ns
+            self._latency_ns[n % self._window] = receive_ns - sent_ns + offset_ns
             self._n_latency = n + 1
-        publisher = (header.host, header.source)
-        seq = header.seq
         last = self._last_seq.get(publisher)
         if last is not None and seq != last + 1:
             if seq > last:

@@ -1,0 +1,58 @@
+"""The compiled byte-level functions of the bus hot path (umi_core._wire) give the Python reference's answers."""
+
+from __future__ import annotations
+
+import struct
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from umi_core import checks, msgs
+
+PY = checks.PYTHON_WIRE
+
+
+def test_the_compiled_hot_path_is_built():
+    # `pip install -e .` (make venv) compiles it; optional in pyproject, so a failed build only shows here.
+    assert checks.COMPILED, (
+        "umi_core._wire was not built (no C compiler or Python headers when the venv was made?): "
+        "install gcc and rerun `make venv`; the bus works without it, ~25 us slower per round trip"
+    )
+
+
+@given(st.binary(max_size=300), st.integers(0, 320), st.booleans())
+def test_byte_scan_agrees_on_any_bytes(payload, start, doubles_only):
+    assert checks.payload_may_be_non_finite(payload, start, doubles_only) == PY["payload_may_be_non_finite"](
+        payload, start, doubles_only)
+    assert checks.after_header(payload) == PY["after_header"](payload)
+    assert checks.body_may_be_non_finite(payload, doubles_only) == PY["body_may_be_non_finite"](payload, doubles_only)
+
+
+@given(st.binary(max_size=8), st.sampled_from([b"\x7f", b"\xff"]), st.integers(0x70, 0xFF), st.booleans())
+def test_byte_scan_agrees_around_the_exponent_pattern(prefix, last, first, doubles_only):
+    payload = prefix + bytes([first]) + last + struct.pack("<d", 1.5)
+    for start in range(len(payload) + 1):
+        assert checks.payload_may_be_non_finite(payload, start, doubles_only) == PY["payload_may_be_non_finite"](
+            payload, start, doubles_only)
+
+
+@given(st.integers(-(2**63), 2**63 - 1), st.integers(0, 2**64 - 1), st.text(max_size=40), st.text(max_size=40),
+       st.integers(-(2**63), 2**63 - 1), st.lists(st.floats(allow_nan=False), max_size=18))
+def test_header_read_from_the_wire_is_the_decoded_header(sent_ns, seq, source, host, stamp_ns, q):
+    m = msgs.JointState()
+    m.header.sent_ns, m.header.seq, m.header.source, m.header.host, m.header.stamp_ns = (
+        sent_ns, seq, source, host, stamp_ns)
+    m.position_rad.extend(q)
+    payload = m.SerializeToString()
+    expected = (sent_ns, seq, source, host) if checks.after_header(payload) else None  # long headers: not read
+    assert checks.read_header(payload) == expected
+    assert PY["read_header"](payload) == expected
+
+
+@given(st.binary(max_size=200))
+def test_header_read_never_invents_one(payload):
+    # On arbitrary bytes the compiled reader may know less than protobuf's decoder (then None: the caller
+    # reads the decoded message), never something else.
+    got = checks.read_header(payload)
+    if got is not None:
+        assert got == PY["read_header"](payload)
