@@ -179,6 +179,7 @@ def test_bench_bus_prints_the_keys_of_the_issue():
     out = umi_cli("bench", "bus", "--json", "--rounds", "30", timeout_s=120)
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
-    for key in ("typed_p50_us", "typed_p99_us", "raw_p50_us", "raw_p99_us", "ratio_p50", "protobuf_p50_us"):
+    for key in ("typed_p50_us", "typed_p99_us", "raw_p50_us", "raw_p99_us", "ratio_p50", "protobuf_p50_us",
+                "checked_p50_us"):
         assert result[key] > 0, key
     assert result["rounds_each"] == 30

@@ -8,7 +8,8 @@ over seconds, and only interleaving keeps that drift out of the ratio.
 
 The typed path does everything a service's traffic does: header fill, finiteness check and
 serialisation on publish; schema check, decoding, finiteness check, statistics and clock-offset lookup on
-receive; in both directions.
+receive; in both directions. Two more paths split its cost: "protobuf" (raw plus decode and encode) and
+"checked" (that plus the typed layer's schema check and finiteness scan, without header or statistics).
 """
 
 from __future__ import annotations
@@ -26,11 +27,15 @@ import zenoh
 
 from umi_core import msgs
 from umi_core.bus import Bus, zenoh_config
-from umi_core.streams import CONTROL
+from umi_core.checks import wire_check_parts
+from umi_core.streams import CONTROL, stream
 
 PING_ROBOT, PONG_ROBOT = "bench-ping", "bench-pong"
 RAW_PING_KEY, RAW_PONG_KEY = f"umi/{PING_ROBOT}/raw", f"umi/{PONG_ROBOT}/raw"
 PB_PING_KEY, PB_PONG_KEY = f"umi/{PING_ROBOT}/pb", f"umi/{PONG_ROBOT}/pb"
+CHK_PING_KEY, CHK_PONG_KEY = f"umi/{PING_ROBOT}/checked", f"umi/{PONG_ROBOT}/checked"
+# The typed layer's own checks of a joint state, used as it uses them, for the "checked" path.
+_SCAN, _WALK, _DOUBLES_ONLY = wire_check_parts(msgs.JointState.DESCRIPTOR, skip_header=True)
 
 
 def joint_state_sample(seed: int = 0) -> msgs.JointState:
@@ -50,10 +55,11 @@ def joint_state_sample(seed: int = 0) -> msgs.JointState:
     return m
 
 
-def _raw_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+def _raw_publisher(session: zenoh.Session, key: str, encoding: zenoh.Encoding | None = None) -> zenoh.Publisher:
     # The same QoS as the typed joints/state publisher, so only the typed layer differs.
     return session.declare_publisher(
         key,
+        encoding=encoding,
         congestion_control=zenoh.CongestionControl.DROP,
         priority=getattr(zenoh.Priority, CONTROL.priority.value),
         express=CONTROL.express,
@@ -76,11 +82,38 @@ def pong(listen: str) -> None:
         pb_out.put(m.SerializeToString())
 
     pb_in = bus.session.declare_subscriber(PB_PING_KEY, pb_echo)
+    chk_out = _raw_publisher(bus.session, CHK_PONG_KEY, _ENCODING)
+
+    def checked_echo(sample: zenoh.Sample) -> None:
+        m = _checked_receive(sample)
+        if m is not None:
+            _checked_send(chk_out, m)
+
+    chk_in = bus.session.declare_subscriber(CHK_PING_KEY, checked_echo)
     print("ready", flush=True)
     sys.stdin.read()  # until the parent closes our stdin
-    raw_in.undeclare()
-    pb_in.undeclare()
+    for sub in (raw_in, pb_in, chk_in):
+        sub.undeclare()
     bus.close()
+
+
+_ENCODING = zenoh.Encoding(stream("joints/state").encoding)
+
+
+def _checked_send(pub: zenoh.Publisher, m: msgs.JointState) -> None:
+    payload = m.SerializeToString()
+    if not _SCAN(payload, _DOUBLES_ONLY) or _WALK(m):
+        pub.put(payload)
+
+
+def _checked_receive(sample: zenoh.Sample) -> msgs.JointState | None:
+    """Protobuf plus the typed layer's schema and finiteness checks; no header, no statistics."""
+    if sample.encoding != _ENCODING:
+        return None
+    payload = sample.payload.to_bytes()
+    m = msgs.JointState()
+    m.ParseFromString(payload)
+    return None if _SCAN(payload, _DOUBLES_ONLY) and not _WALK(m) else m
 
 
 @dataclass
@@ -96,6 +129,11 @@ class BusBenchResult:
     protobuf_p50_us: float
     protobuf_p99_us: float
     ratio_p50_vs_protobuf: float
+    # Protobuf plus the schema check and the finiteness scan the typed layer runs, nothing else (no header
+    # fill, no statistics): checked / raw is the least a layer with the issue's checks can cost.
+    checked_p50_us: float
+    checked_p99_us: float
+    ratio_p50_checked: float
     rounds_each: int
     message_bytes: int
 
@@ -137,11 +175,13 @@ def _ping(bus: Bus, rounds: int, warmup: int, progress) -> BusBenchResult:
         got.set()
 
     pb_in = bus.session.declare_subscriber(PB_PONG_KEY, pb_back)
+    chk_out = _raw_publisher(bus.session, CHK_PING_KEY, _ENCODING)
+    chk_in = bus.session.declare_subscriber(CHK_PONG_KEY, lambda s: _checked_receive(s) is not None and got.set())
     msg = joint_state_sample()
     typed_out.publish(msg)  # fills the header, so the raw payload below has the typed message's exact size
     payload = msg.SerializeToString()
     sends = {"typed": lambda: typed_out.publish(msg), "raw": lambda: raw_out.put(payload),
-             "protobuf": lambda: pb_out.put(msg.SerializeToString())}
+             "protobuf": lambda: pb_out.put(msg.SerializeToString()), "checked": lambda: _checked_send(chk_out, msg)}
 
     def round_trip(path: str) -> float | None:
         got.clear()
@@ -169,14 +209,15 @@ def _ping(bus: Bus, rounds: int, warmup: int, progress) -> BusBenchResult:
                 rtt_us[path].append(rtt)
         if progress is not None and (i + 1) % 100 == 0:
             progress(i + 1, rounds)
-    raw_in.undeclare()
-    pb_in.undeclare()
+    for sub in (raw_in, pb_in, chk_in):
+        sub.undeclare()
     p50, p99 = ({path: float(np.percentile(v, q)) for path, v in rtt_us.items()} for q in (50, 99))
     return BusBenchResult(
         typed_p50_us=p50["typed"], typed_p99_us=p99["typed"], raw_p50_us=p50["raw"], raw_p99_us=p99["raw"],
         ratio_p50=p50["typed"] / p50["raw"], ratio_p99=p99["typed"] / p99["raw"],
         protobuf_p50_us=p50["protobuf"], protobuf_p99_us=p99["protobuf"],
         ratio_p50_vs_protobuf=p50["typed"] / p50["protobuf"],
+        checked_p50_us=p50["checked"], checked_p99_us=p99["checked"], ratio_p50_checked=p50["checked"] / p50["raw"],
         rounds_each=min(len(v) for v in rtt_us.values()), message_bytes=len(payload),
     )
 

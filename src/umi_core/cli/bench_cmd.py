@@ -37,10 +37,13 @@ def bus(
     table = Table("path", "p50 us", "p99 us", title=f"bus round trip, {result.message_bytes} B JointState, "
                   f"{result.rounds_each} rounds each, {platform.node()}")
     table.add_row("typed (umi_core.bus)", f"{result.typed_p50_us:.1f}", f"{result.typed_p99_us:.1f}")
+    table.add_row("raw zenoh + protobuf + schema and finiteness checks", f"{result.checked_p50_us:.1f}",
+                  f"{result.checked_p99_us:.1f}")
     table.add_row("raw zenoh + protobuf codec", f"{result.protobuf_p50_us:.1f}", f"{result.protobuf_p99_us:.1f}")
     table.add_row("raw zenoh-python", f"{result.raw_p50_us:.1f}", f"{result.raw_p99_us:.1f}")
     table.add_row("ratio typed/raw", f"{result.ratio_p50:.3f}", f"{result.ratio_p99:.3f}")
     table.add_row("ratio typed/protobuf", f"{result.ratio_p50_vs_protobuf:.3f}", "")
+    table.add_row("ratio checked/raw", f"{result.ratio_p50_checked:.3f}", "")
     console.print(table)
 
 
