@@ -56,3 +56,48 @@ def test_header_read_never_invents_one(payload):
     got = checks.read_header(payload)
     if got is not None:
         assert got == PY["read_header"](payload)
+
+
+_FALLBACK_ROUND_TRIP = """
+import math, time
+import zenoh
+from umi_core import checks, msgs
+from umi_core.bus import NON_FINITE, Bus, zenoh_config
+from helpers import free_port, sample_messages, wait_for
+assert not checks.COMPILED
+port = free_port()
+with Bus(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), robot="fb", source="fb-pub", host="a") as pub_bus, \\
+        Bus(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]), robot="fb", source="fb-sub", host="a") as sub_bus:
+    sub = sub_bus.subscriber("joints/state")
+    pub = pub_bus.publisher("joints/state")
+    raw = pub_bus.session.declare_publisher("umi/fb/joints/state", encoding=zenoh.Encoding(pub.stream.encoding))
+    good = sample_messages()["joints/state"]
+    wait_for(lambda: pub.publish(good) and sub.latest is not None, 10.0, what="discovery")
+    first = sub.stats.received
+    bad = msgs.JointState()
+    bad.CopyFrom(good)
+    bad.position_rad[3] = math.nan
+    for _ in range(20):
+        assert pub.publish(good)
+        raw.put(bad.SerializeToString())  # the publisher would refuse it: sent around it
+        time.sleep(0.005)
+    wait_for(lambda: sub.stats.received >= first + 20, 10.0, what="20 good joint states")
+    snap = sub.stats.snapshot()
+    assert snap.dropped.get(NON_FINITE) == 20, snap
+    assert snap.lost == 0 and snap.latency_samples >= 20, snap
+    assert sub.latest.header.seq == pub.seq and sub.latest.position_rad[3] == good.position_rad[3]
+print("fallback ok")
+"""
+
+
+def test_the_bus_runs_on_the_python_fallback():
+    # The GPU bundle's source tree, or a machine that could not compile: the same behaviour, in Python.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from helpers import child_env
+
+    out = subprocess.run([sys.executable, "-c", _FALLBACK_ROUND_TRIP], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).parent, env=child_env(UMI_PURE_PYTHON="1"))
+    assert out.returncode == 0 and "fallback ok" in out.stdout, out.stderr

@@ -9,6 +9,7 @@ serialised payload (below), compiled where it could be built (src/umi_core/_wire
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterable
 
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
@@ -139,7 +140,10 @@ def read_header(payload: bytes) -> tuple[int, int, str, str] | None:
 # reference (tests/test_checks.py holds both to the same answers) and as the fallback where nothing was built.
 PYTHON_WIRE = {"after_header": after_header, "payload_may_be_non_finite": payload_may_be_non_finite,
                "body_may_be_non_finite": body_may_be_non_finite, "read_header": read_header}
+# UMI_PURE_PYTHON=1 keeps the compiled ones out (to rule them out when chasing a bug; tests run the bus so).
 try:
+    if os.environ.get("UMI_PURE_PYTHON", "") not in ("", "0"):
+        raise ImportError("UMI_PURE_PYTHON is set")
     from umi_core import _wire
 except ImportError:  # not built (no C compiler, or a source tree on PYTHONPATH): the Python versions serve
     _wire = None
