@@ -6,7 +6,10 @@ import json
 import math
 
 import pytest
+import zenoh
 from helpers import child_env, free_port, sample_messages, start_peer, stop, stream_params, umi_cli, wait_for
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from umi_core import msgs
 from umi_core.bus import NON_FINITE, UNDECODABLE, WRONG_SCHEMA, Bus, zenoh_config
@@ -183,3 +186,46 @@ def test_bench_bus_prints_the_keys_of_the_issue():
                 "checked_p50_us"):
         assert result[key] > 0, key
     assert result["rounds_each"] == 30
+
+
+class _FakeSample:
+    """What a Zenoh subscriber callback receives, so that the fuzzing below feeds the callback directly."""
+
+    def __init__(self, payload: bytes, encoding):
+        self.payload = zenoh.ZBytes(payload)
+        self.encoding = encoding
+
+
+@pytest.fixture(scope="module")
+def fuzz_sub():
+    with Bus(zenoh_config(mode="peer", listen=[f"tcp/127.0.0.1:{free_port()}"]), robot="fz") as bus:
+        yield bus.subscriber("joints/state", callback=lambda m: None)
+
+
+def _valid_joint_state_payload() -> bytes:
+    m = msgs.JointState()
+    m.CopyFrom(sample_messages()["joints/state"])
+    m.header.seq, m.header.sent_ns, m.header.source, m.header.host = 7, 1_765_000_000_000_000_000, "gw", "robot"
+    return m.SerializeToString()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.binary(max_size=700),
+                 # positions mostly in the header (its first ~30 bytes): the compiled reader's input
+                 st.lists(st.tuples(st.one_of(st.integers(0, 32), st.integers(0, 600)), st.integers(0, 255)),
+                          min_size=1, max_size=4)))
+def test_any_payload_is_counted_once_and_never_raises(fuzz_sub, garbage):
+    # Random bytes, or a valid joint state with a few bytes overwritten: each sample is either received or
+    # dropped under a reason, exactly once, and nothing escapes.
+    if isinstance(garbage, list):
+        payload = bytearray(_valid_joint_state_payload())
+        for at, value in garbage:
+            payload[at % len(payload)] = value
+        garbage = bytes(payload)
+    stats = fuzz_sub.stats
+    before = stats.received + sum(stats.dropped.values())
+    fuzz_sub._on_sample(_FakeSample(garbage, fuzz_sub._encoding))
+    assert stats.received + sum(stats.dropped.values()) == before + 1
+    assert stats.dropped.get("callback_error", 0) == 0
+    if fuzz_sub.latest is not None:
+        assert all(math.isfinite(v) for v in fuzz_sub.latest.position_rad)
