@@ -99,7 +99,8 @@ def _has_float32(descriptor: Descriptor, seen: set[str] | None = None) -> bool:
     return False
 
 
-def payload_may_be_non_finite(payload: bytes, start: int = 0, doubles_only: bool = False) -> bool:
+# The byte-level functions, in Python: the reference, and the fallback where the compiled ones (below) are absent.
+def _py_payload_may_be_non_finite(payload: bytes, start: int = 0, doubles_only: bool = False) -> bool:
     first_min = _DOUBLE_FIRST_MIN if doubles_only else _FLOAT_FIRST_MIN
     for last_byte in (0x7F, 0xFF):
         i = payload.find(last_byte, start + 1)
@@ -110,22 +111,22 @@ def payload_may_be_non_finite(payload: bytes, start: int = 0, doubles_only: bool
     return False
 
 
-def after_header(payload: bytes) -> int:
+def _py_after_header(payload: bytes) -> int:
     """Offset just past a leading Header field (tag 0x0A, length < 128), or 0 if there is none."""
     if len(payload) > 1 and payload[0] == 0x0A and payload[1] < 0x80:
         return 2 + payload[1]
     return 0
 
 
-def body_may_be_non_finite(payload: bytes, doubles_only: bool = False) -> bool:
+def _py_body_may_be_non_finite(payload: bytes, doubles_only: bool = False) -> bool:
     """``payload_may_be_non_finite`` past a leading Header (which holds no floats)."""
-    return payload_may_be_non_finite(payload, after_header(payload), doubles_only)
+    return _py_payload_may_be_non_finite(payload, _py_after_header(payload), doubles_only)
 
 
-def read_header(payload: bytes) -> tuple[int, int, str, str] | None:
+def _py_read_header(payload: bytes) -> tuple[int, int, str, str] | None:
     """``(sent_ns, seq, source, host)`` of a leading Header (length < 128), or None where there is none or it
     does not decode: then the caller reads the decoded message's header."""
-    end = after_header(payload)
+    end = _py_after_header(payload)
     if not end or end > len(payload):
         return None
     try:
@@ -135,24 +136,24 @@ def read_header(payload: bytes) -> tuple[int, int, str, str] | None:
     return h.sent_ns, h.seq, h.source, h.host
 
 
-# The four byte-level functions above, compiled (src/umi_core/_wire.c, built by `pip install`; optional): on the
-# bus hot path they take a few µs of a round trip instead of ~25 (docs/bus.md). The Python ones stay as the
-# reference (tests/test_checks.py holds both to the same answers) and as the fallback where nothing was built.
-PYTHON_WIRE = {"after_header": after_header, "payload_may_be_non_finite": payload_may_be_non_finite,
-               "body_may_be_non_finite": body_may_be_non_finite, "read_header": read_header}
-# UMI_PURE_PYTHON=1 keeps the compiled ones out (to rule them out when chasing a bug; tests run the bus so).
+PYTHON_WIRE = {"after_header": _py_after_header, "payload_may_be_non_finite": _py_payload_may_be_non_finite,
+               "body_may_be_non_finite": _py_body_may_be_non_finite, "read_header": _py_read_header}
+
+# The same four compiled (src/umi_core/_wire.c, built by `pip install`; optional): on the bus hot path they take a
+# few µs of a round trip instead of ~25 (docs/bus.md); tests/test_checks.py holds both to the same answers.
+# UMI_PURE_PYTHON=1 keeps the compiled ones out (to rule them out when chasing a bug; a test runs the bus so).
 try:
     if os.environ.get("UMI_PURE_PYTHON", "") not in ("", "0"):
         raise ImportError("UMI_PURE_PYTHON is set")
     from umi_core import _wire
 except ImportError:  # not built (no C compiler, or a source tree on PYTHONPATH): the Python versions serve
     _wire = None
-else:
-    after_header = _wire.after_header  # noqa: F811
-    payload_may_be_non_finite = _wire.payload_may_be_non_finite  # noqa: F811
-    body_may_be_non_finite = _wire.body_may_be_non_finite  # noqa: F811
-    read_header = _wire.read_header  # noqa: F811
+_impl = PYTHON_WIRE if _wire is None else vars(_wire)
 COMPILED = _wire is not None
+after_header: Callable[[bytes], int] = _impl["after_header"]
+payload_may_be_non_finite: Callable[..., bool] = _impl["payload_may_be_non_finite"]
+body_may_be_non_finite: Callable[..., bool] = _impl["body_may_be_non_finite"]
+read_header: Callable[[bytes], tuple[int, int, str, str] | None] = _impl["read_header"]
 
 WireCheck = Callable[[Message, bytes], bool]
 Scan = Callable[[bytes, bool], bool]
