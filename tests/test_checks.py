@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -49,10 +50,21 @@ def test_header_read_from_the_wire_is_the_decoded_header(sent_ns, seq, source, h
     assert PY["read_header"](payload) == expected
 
 
-@given(st.binary(max_size=200))
+def _joint_state_payload() -> bytes:
+    m = msgs.JointState()
+    m.header.sent_ns, m.header.seq, m.header.source, m.header.host = 1_765_000_000_000_000_000, 9, "gw", "robot"
+    m.position_rad.extend([0.1] * 18)
+    return m.SerializeToString()
+
+
+@given(st.one_of(
+    st.binary(max_size=200),
+    # a joint state cut short and with bytes of its header overwritten: field numbers, varints, lengths, UTF-8
+    st.tuples(st.integers(1, 200), st.lists(st.tuples(st.integers(0, 40), st.integers(0, 255)), max_size=4)).map(
+        lambda cut: bytes(_mutated(_joint_state_payload()[: cut[0]], cut[1])))))
 def test_header_read_never_invents_one(payload):
-    # On arbitrary bytes the compiled reader may know less than protobuf's decoder (then None: the caller
-    # reads the decoded message), never something else.
+    # The compiled reader may know less than protobuf's decoder (then None: the caller reads the decoded
+    # message), never something else.
     got = checks.read_header(payload)
     if got is not None:
         assert got == PY["read_header"](payload)
@@ -101,3 +113,20 @@ def test_the_bus_runs_on_the_python_fallback():
     out = subprocess.run([sys.executable, "-c", _FALLBACK_ROUND_TRIP], capture_output=True, text=True, timeout=60,
                          cwd=Path(__file__).parent, env=child_env(UMI_PURE_PYTHON="1"))
     assert out.returncode == 0 and "fallback ok" in out.stdout, out.stderr
+
+
+def _mutated(payload: bytes, edits: list[tuple[int, int]]) -> bytearray:
+    out = bytearray(payload)
+    for at, value in edits:
+        out[at % len(out)] = value
+    return out
+
+
+@pytest.mark.parametrize("header", [
+    b"\x00\x01\x18\x09",  # field number 0
+    b"\x80\x80\x80\x80\x10\x01\x18\x09",  # field number 2**29, past the largest protobuf allows
+])
+def test_header_read_refuses_what_the_decoder_refuses(header):
+    payload = b"\x0a" + bytes([len(header)]) + header
+    assert PY["read_header"](payload) is None
+    assert checks.read_header(payload) is None

@@ -58,7 +58,8 @@ static PyObject *body_may_be_non_finite(PyObject *self, PyObject *args, PyObject
     return PyBool_FromLong(found);
 }
 
-/* A base-128 varint at p[*i..end); 0 if it runs past end or over 10 bytes. */
+/* A base-128 varint at p[*i..end); 0 if it runs past end or over 10 bytes (bits past 64 are dropped, as
+ * protobuf's decoder drops them). */
 static int read_varint(const unsigned char *p, Py_ssize_t end, Py_ssize_t *i, unsigned long long *out) {
     unsigned long long value = 0;
     for (int shift = 0; shift < 70 && *i < end; shift += 7) {
@@ -87,6 +88,7 @@ static PyObject *read_header(PyObject *self, PyObject *arg) {
         unsigned long long tag, value;
         if (!read_varint(p, end, &i, &tag)) goto unknown;
         const unsigned long long field = tag >> 3, wire_type = tag & 7;
+        if (field == 0 || field > 536870911) goto unknown;  /* not a field number: the decoder refuses it */
         if (wire_type == 0) {
             if (!read_varint(p, end, &i, &value)) goto unknown;
             if (field == 2) sent_ns = value;
