@@ -125,6 +125,7 @@ def _mutated(payload: bytes, edits: list[tuple[int, int]]) -> bytearray:
 @pytest.mark.parametrize("header", [
     b"\x00\x01\x18\x09",  # field number 0
     b"\x80\x80\x80\x80\x10\x01\x18\x09",  # field number 2**29, past the largest protobuf allows
+    b'\x18\x09"\x02\xc5w"\x02gw',  # a source that is not UTF-8, then a valid one: the decoder refuses both
 ])
 def test_header_read_refuses_what_the_decoder_refuses(header):
     payload = b"\x0a" + bytes([len(header)]) + header

@@ -80,44 +80,46 @@ static PyObject *read_header(PyObject *self, PyObject *arg) {
     if (PyObject_GetBuffer(arg, &b, PyBUF_SIMPLE) < 0) return NULL;
     const unsigned char *p = b.buf;
     const Py_ssize_t end = header_end(p, b.len);
-    PyObject *result = NULL;
-    if (end == 0 || end > b.len) goto unknown;
     unsigned long long sent_ns = 0, seq = 0;
-    Py_ssize_t source_at = 0, source_len = 0, host_at = 0, host_len = 0;
+    PyObject *source = NULL, *host = NULL, *result = NULL;
+    if (end == 0 || end > b.len) goto done;
     for (Py_ssize_t i = 2; i < end;) {
         unsigned long long tag, value;
-        if (!read_varint(p, end, &i, &tag)) goto unknown;
+        if (!read_varint(p, end, &i, &tag)) goto done;
         const unsigned long long field = tag >> 3, wire_type = tag & 7;
-        if (field == 0 || field > 536870911) goto unknown;  /* not a field number: the decoder refuses it */
+        if (field == 0 || field > 536870911) goto done;  /* not a field number: the decoder refuses it */
         if (wire_type == 0) {
-            if (!read_varint(p, end, &i, &value)) goto unknown;
+            if (!read_varint(p, end, &i, &value)) goto done;
             if (field == 2) sent_ns = value;
             else if (field == 3) seq = value;
         } else if (wire_type == 2) {
-            if (!read_varint(p, end, &i, &value) || value > (unsigned long long)(end - i)) goto unknown;
-            if (field == 4) { source_at = i; source_len = (Py_ssize_t)value; }
-            else if (field == 5) { host_at = i; host_len = (Py_ssize_t)value; }
+            if (!read_varint(p, end, &i, &value) || value > (unsigned long long)(end - i)) goto done;
+            if (field == 4 || field == 5) {
+                /* Every occurrence is decoded (the last one counts), as the decoder checks each one's UTF-8. */
+                PyObject *text = PyUnicode_DecodeUTF8((const char *)p + i, (Py_ssize_t)value, NULL);
+                if (text == NULL) goto done;
+                PyObject **slot = field == 4 ? &source : &host;
+                Py_XDECREF(*slot);
+                *slot = text;
+            }
             i += (Py_ssize_t)value;
         } else {
-            goto unknown;  /* no fixed-width fields in a Header: not one we know */
+            goto done;  /* no fixed-width fields in a Header: not one we know */
         }
     }
-    PyObject *source = PyUnicode_DecodeUTF8((const char *)p + source_at, source_len, NULL);
-    PyObject *host = source ? PyUnicode_DecodeUTF8((const char *)p + host_at, host_len, NULL) : NULL;
-    if (source && host) {
-        /* sent_ns is an int64 on the wire: two's complement in the varint's 64 bits. */
-        result = Py_BuildValue("(LKOO)", (long long)sent_ns, seq, source, host);
-    }
+    if ((source == NULL && (source = PyUnicode_FromStringAndSize("", 0)) == NULL) ||
+        (host == NULL && (host = PyUnicode_FromStringAndSize("", 0)) == NULL)) goto done;
+    /* sent_ns is an int64 on the wire: two's complement in the varint's 64 bits. */
+    result = Py_BuildValue("(LKOO)", (long long)sent_ns, seq, source, host);
+done:
     Py_XDECREF(source);
     Py_XDECREF(host);
-    if (result) {
-        PyBuffer_Release(&b);
-        return result;
-    }
-    PyErr_Clear();  /* invalid UTF-8: not ours to judge here, the decoded message says */
-unknown:
     PyBuffer_Release(&b);
-    Py_RETURN_NONE;
+    if (result == NULL) {
+        PyErr_Clear();  /* invalid UTF-8 (or no memory): "don't know", the decoded message says */
+        Py_RETURN_NONE;
+    }
+    return result;
 }
 
 static PyMethodDef methods[] = {
