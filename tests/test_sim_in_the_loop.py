@@ -39,6 +39,23 @@ def sim_compose(tmp_path, monkeypatch):
     return isolated_copy(ROOT / "compose" / "sim.yaml", tmp_path)
 
 
+@pytest.fixture(scope="module")
+def offline_eval(tmp_path_factory):
+    """``offline_eval(kind)``: the offline evaluation of the trajectory an episode replays (the training
+    environment, full randomisation, 2 episodes on the CPU; ~1 min here), computed once per kind for the module:
+    the toss is scored against it twice."""
+    results: dict[str, dict] = {}
+
+    def get(kind: str) -> dict:
+        if kind not in results:
+            path = tmp_path_factory.mktemp("offline") / f"{kind}.npz"
+            generate(kind, count=1, seed=0, duration_s=TRACK_S).save(path)
+            results[kind] = evaluate(DEFAULT_CONTROLLER_DIR, path, episodes=2, episode_s=TRACK_S)
+        return results[kind]
+
+    return get
+
+
 def _recording_complete(s: dict) -> None:
     assert not s["truncated"], "the recording ends in a truncated record"
     assert all(n > 0 for n in s["messages"].values()), s["messages"]
@@ -48,7 +65,7 @@ def _recording_complete(s: dict) -> None:
 
 
 @pytest.mark.parametrize("kind", ["toss", "pick"])
-def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path, kind):
+def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path, offline_eval, kind):
     ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=TRACK_S + 60.0, overrides=[
         f"policy.generate.kind={kind}", f"policy.generate.duration_s={TRACK_S:g}"])
     s = ep.summary
@@ -59,15 +76,13 @@ def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path
     _recording_complete(s)
     # The WBC's part of the control path (state stamped -> command sent, from the recording) is a part of it.
     assert 0.0 < s["wbc_side_p50_ms"] <= s["control_path_p99_ms"], (s["wbc_side_p50_ms"], s["control_path_p99_ms"])
-    # The same trajectory offline: the training environment, full randomisation, 2 episodes on the CPU.
-    generate(kind, count=1, seed=0, duration_s=TRACK_S).save(tmp_path / f"{kind}.npz")
-    offline = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / f"{kind}.npz", episodes=2, episode_s=TRACK_S)
+    offline = offline_eval(kind)
     print(json.dumps({"sim_in_the_loop": {k: s[k] for k in ("pos_err_cm", "orn_err_deg", "control_path_p99_ms",
                                                             "jitter_p99_ms")}, "offline": offline}))
     assert s["pos_err_cm"] <= 1.5 * offline["pos_err_cm"], (s["pos_err_cm"], offline["pos_err_cm"])
 
 
-def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
+def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path, offline_eval):
     # 75 ms on odom/pose (its own 10 ms zeroed, as the latency sweep does): without compensation the default
     # controller fell in both episodes of the sweep (docs/wbc_service.md); with it (the default), it tracks as at 0 ms.
     wbc: dict = {}
@@ -89,8 +104,7 @@ def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path):
     # Each step's triggering state reaches the compensator after the command, still in order, none lost.
     assert wbc["compensation_joint_state_out_of_order"] == 0, wbc
     assert wbc["compensation_joint_states"] >= 0.9 * 200.0 * s["tracked_s"], wbc
-    generate("toss", count=1, seed=0, duration_s=TRACK_S).save(tmp_path / "toss.npz")
-    offline = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / "toss.npz", episodes=2, episode_s=TRACK_S)
+    offline = offline_eval("toss")
     assert s["pos_err_cm"] <= 1.5 * offline["pos_err_cm"], (s["pos_err_cm"], offline["pos_err_cm"])
 
 
