@@ -86,6 +86,14 @@ def sample_messages() -> dict[str, msgs.Message]:
     }
 
 
+def overwritten(payload: bytes, edits: list[tuple[int, int]]) -> bytes:
+    """``payload`` with byte ``at % len`` set to ``value`` for each (at, value): a corrupted message."""
+    out = bytearray(payload)
+    for at, value in edits:
+        out[at % len(out)] = value
+    return bytes(out)
+
+
 def stream_params(stream_name: str) -> dict[str, str]:
     """Key parameters the tests use for streams that need more than the robot id."""
     return {"name": "test"} if stream_name in ("svc/status", "policy/info") else {}

@@ -7,7 +7,17 @@ import math
 
 import pytest
 import zenoh
-from helpers import child_env, free_port, sample_messages, start_peer, stop, stream_params, umi_cli, wait_for
+from helpers import (
+    child_env,
+    free_port,
+    overwritten,
+    sample_messages,
+    start_peer,
+    stop,
+    stream_params,
+    umi_cli,
+    wait_for,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -218,10 +228,7 @@ def test_any_payload_is_counted_once_and_never_raises(fuzz_sub, garbage):
     # Random bytes, or a valid joint state with a few bytes overwritten: each sample is either received or
     # dropped under a reason, exactly once, and nothing escapes.
     if isinstance(garbage, list):
-        payload = bytearray(_valid_joint_state_payload())
-        for at, value in garbage:
-            payload[at % len(payload)] = value
-        garbage = bytes(payload)
+        garbage = overwritten(_valid_joint_state_payload(), garbage)
     stats = fuzz_sub.stats
     before = stats.received + sum(stats.dropped.values())
     fuzz_sub._on_sample(_FakeSample(garbage, fuzz_sub._encoding))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import struct
 
 import pytest
+from helpers import overwritten
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -61,7 +62,7 @@ def _joint_state_payload() -> bytes:
     st.binary(max_size=200),
     # a joint state cut short and with bytes of its header overwritten: field numbers, varints, lengths, UTF-8
     st.tuples(st.integers(1, 200), st.lists(st.tuples(st.integers(0, 40), st.integers(0, 255)), max_size=4)).map(
-        lambda cut: bytes(_mutated(_joint_state_payload()[: cut[0]], cut[1])))))
+        lambda cut: overwritten(_joint_state_payload()[: cut[0]], cut[1]))))
 def test_header_read_never_invents_one(payload):
     # The compiled reader may know less than protobuf's decoder (then None: the caller reads the decoded
     # message), never something else.
@@ -113,13 +114,6 @@ def test_the_bus_runs_on_the_python_fallback():
     out = subprocess.run([sys.executable, "-c", _FALLBACK_ROUND_TRIP], capture_output=True, text=True, timeout=60,
                          cwd=Path(__file__).parent, env=child_env(UMI_PURE_PYTHON="1"))
     assert out.returncode == 0 and "fallback ok" in out.stdout, out.stderr
-
-
-def _mutated(payload: bytes, edits: list[tuple[int, int]]) -> bytearray:
-    out = bytearray(payload)
-    for at, value in edits:
-        out[at % len(out)] = value
-    return out
 
 
 @pytest.mark.parametrize("header", [

@@ -36,6 +36,7 @@ PB_PING_KEY, PB_PONG_KEY = f"umi/{PING_ROBOT}/pb", f"umi/{PONG_ROBOT}/pb"
 CHK_PING_KEY, CHK_PONG_KEY = f"umi/{PING_ROBOT}/checked", f"umi/{PONG_ROBOT}/checked"
 # The typed layer's own checks of a joint state, used as it uses them, for the "checked" path.
 _SCAN, _WALK, _DOUBLES_ONLY = wire_check_parts(msgs.JointState.DESCRIPTOR, skip_header=True)
+_ENCODING = zenoh.Encoding(stream("joints/state").encoding)
 
 
 def joint_state_sample(seed: int = 0) -> msgs.JointState:
@@ -95,9 +96,6 @@ def pong(listen: str) -> None:
     for sub in (raw_in, pb_in, chk_in):
         sub.undeclare()
     bus.close()
-
-
-_ENCODING = zenoh.Encoding(stream("joints/state").encoding)
 
 
 def _checked_send(pub: zenoh.Publisher, m: msgs.JointState) -> None:

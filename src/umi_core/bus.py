@@ -69,16 +69,20 @@ def zenoh_config(
     return conf
 
 
+def _finiteness(msg_type: type[Message]) -> tuple[bool, Any, Any, bool]:
+    """``(has_header, scan, walk, doubles_only)`` of a stream's type: the finiteness check that publisher and
+    subscriber inline on the hot path, ``not scan(payload, doubles_only) or walk(msg)`` (walk None: no floats)."""
+    has_header = "header" in msg_type.DESCRIPTOR.fields_by_name
+    return has_header, *(wire_check_parts(msg_type.DESCRIPTOR, skip_header=has_header) or (None, None, False))
+
+
 class Publisher(Generic[M]):
     def __init__(self, bus: Bus, stream: registry.Stream, key: str):
         self.stream = stream
         self.key = key
         self._bus = bus
         self._msg_type = stream.msg_type
-        self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
-        # The finiteness check, inlined on the hot path: not scan(payload, doubles_only) or walk(msg).
-        self._scan, self._walk, self._doubles_only = (
-            wire_check_parts(stream.msg_type.DESCRIPTOR, skip_header=self._has_header) or (None, None, False))
+        self._has_header, self._scan, self._walk, self._doubles_only = _finiteness(stream.msg_type)
         self._encoding = zenoh.Encoding(stream.encoding)
         qos = stream.qos
         self._zpub = bus.session.declare_publisher(
@@ -146,10 +150,7 @@ class Subscriber(Generic[M]):
         self._bus = bus
         self._msg_type = stream.msg_type
         self._encoding = zenoh.Encoding(stream.encoding)
-        self._has_header = "header" in stream.msg_type.DESCRIPTOR.fields_by_name
-        # The finiteness check, inlined on the hot path: not scan(payload, doubles_only) or walk(msg).
-        self._scan, self._walk, self._doubles_only = (
-            wire_check_parts(stream.msg_type.DESCRIPTOR, skip_header=self._has_header) or (None, None, False))
+        self._has_header, self._scan, self._walk, self._doubles_only = _finiteness(stream.msg_type)
         self._callback = callback
         self._latest: M | None = None
         self._cv = threading.Condition()
