@@ -358,6 +358,15 @@ def test_demo_runs_a_composition_and_stops_it(tmp_path, env):
     assert leftovers(compose) == []
 
 
+def test_demo_without_a_compose_file_is_the_checkouts_sim_composition(tmp_path, env):
+    """`umi demo [--json]` is `make demo`: with no argument it takes this checkout's compose/sim.yaml, also from
+    another folder (an override naming no service of it stops it at loading, before anything starts)."""
+    r = subprocess.run([*UMI, "demo", "--set", "nosuch.x=1", "--json"], capture_output=True, text=True, timeout=60,
+                       env=env, cwd=tmp_path)
+    sim_yaml = Path(__file__).resolve().parents[1] / "compose" / "sim.yaml"
+    assert r.returncode == 2 and f"{sim_yaml} has no such service" in r.stderr, r.stderr
+
+
 def test_router_port_in_use_is_one_error_and_starts_nothing(tmp_path, env):
     compose = write_compose(tmp_path, "busy", TWO_TICKERS)
     endpoint = yaml.safe_load(compose.read_text())["network"]["router"]["listen"][0]

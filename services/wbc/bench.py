@@ -18,13 +18,12 @@ import numpy as np
 import torch
 import yaml
 
+from umi_core.compose import SIM_COMPOSE
 from umi_robots import load_spec
 from umi_traj.rotations import se3_np
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR, Controller, load_controller
 from umi_wbc.obs import ObsLayout
 from umi_wbc.runtime import StepInput, WbcRuntime, onnxruntime_available
-
-COMPOSE_SIM = Path(__file__).resolve().parents[2] / "compose" / "sim.yaml"
 
 
 def _same_shape_controller(spec) -> Controller:
@@ -109,7 +108,7 @@ def _time_steps(spec, steps: int, core: int | None) -> dict:
 # them (wbc, sim, odom); CPU affinities the compose file gives (sched: cpus) apply to both.
 def realtime_priorities() -> dict[str, int]:
     return {name: svc["sched"]["realtime_priority"]
-            for name, svc in yaml.safe_load(COMPOSE_SIM.read_text())["services"].items()
+            for name, svc in yaml.safe_load(SIM_COMPOSE.read_text())["services"].items()
             if (svc.get("sched") or {}).get("realtime_priority")}
 
 
@@ -126,7 +125,7 @@ def _sched_variant(realtime: bool):
     return edit
 
 
-def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = COMPOSE_SIM,
+def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = SIM_COMPOSE,
                         overrides: list[str] | None = None) -> dict:
     """The whole sim stack (compose/sim.yaml: sim with its camera, odom, wbc, replay policy, recorder) tracking a
     toss for ``seconds``, twice: time-sharing, then with the WBC and the simulator at real-time priority. Per run:

@@ -18,6 +18,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from umi_core import streams
 from umi_core.netem import NetemRule
 
+# The sim-in-the-loop composition of this checkout (what `make demo` runs), found from the package's own place
+# so that the commands defaulting to it (`umi demo`, `umi bench wbc`, `umi latency-sweep`) work from any folder.
+SIM_COMPOSE = Path(__file__).resolve().parents[2] / "compose" / "sim.yaml"
+SIM_COMPOSE_SHOWN = "compose/sim.yaml"  # how --help shows it
+
 _NAME = re.compile(r"^[a-z][a-z0-9_\-]*$")
 
 

@@ -14,6 +14,7 @@ from rich.table import Table
 
 from umi_core.cli import app
 from umi_core.cli.common import JsonOpt, console, fail
+from umi_core.compose import SIM_COMPOSE, SIM_COMPOSE_SHOWN
 
 bench_app = typer.Typer(help="Benchmarks (ratios measured side by side in one run).", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
@@ -78,7 +79,7 @@ def wbc(
     steps: Annotated[int, typer.Option(help="control steps timed for the compute part")] = 3000,
     core: Annotated[int, typer.Option(help="CPU core to pin the compute part to (-1: no pinning)")] = 0,
     stack_seconds: Annotated[float, typer.Option(help="seconds of toss per stack run (0: compute only)")] = 10.0,
-    compose: Annotated[Path, typer.Option(help="the sim stack")] = Path("compose/sim.yaml"),
+    compose: Annotated[Path, typer.Option(help="the sim stack", show_default=SIM_COMPOSE_SHOWN)] = SIM_COMPOSE,
     as_json: JsonOpt = False,
 ) -> None:
     """WBC compute per step on one core (p50/p99, both backends side by side); in the whole sim stack

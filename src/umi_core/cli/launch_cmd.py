@@ -29,7 +29,7 @@ from umi_core.cli.common import (
     fail,
     open_bus,
 )
-from umi_core.compose import Compose, ComposeError, load
+from umi_core.compose import SIM_COMPOSE, SIM_COMPOSE_SHOWN, Compose, ComposeError, load
 from umi_core.record import read_messages
 from umi_core.streams import STREAMS
 
@@ -210,7 +210,7 @@ def _crashed(comp: Compose) -> list[str]:
 
 @app.command()
 def demo(
-    compose: ComposeArg,
+    compose: Annotated[Path, typer.Argument(help="compose file", show_default=SIM_COMPOSE_SHOWN)] = SIM_COMPOSE,
     duration_s: Annotated[float | None, typer.Option(
         "--duration", help="seconds to keep it running (5); sim-in-the-loop: the toss's length (20)")] = None,
     set_: SetOpt = None,
@@ -220,9 +220,9 @@ def demo(
 ) -> None:
     """Start a composition in the background, show its status, run it a while, show it again, stop it.
 
-    A sim-in-the-loop composition (sim, wbc, policy, recorder: compose/sim.yaml) runs one episode instead: the
-    policy plays its trajectory, then tracking metrics, per-link latencies, the MCAP and a PNG of target vs
-    actual TCP path. Exits 0 only if every service became live and nothing crashed (sim-in-the-loop: the WBC
+    A sim-in-the-loop composition (sim, wbc, policy, recorder: compose/sim.yaml, the default) runs one episode
+    instead: the policy plays its trajectory, then tracking metrics, per-link latencies, the MCAP and a PNG of
+    target vs actual TCP path. Exits 0 only if every service became live and nothing crashed (sim-in-the-loop: the WBC
     tracked to the end, no fall, the recording complete)."""
     try:
         comp = load(compose, set_ or [], check_params=False)

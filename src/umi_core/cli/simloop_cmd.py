@@ -14,7 +14,7 @@ from rich.table import Table
 from umi_core import launcher
 from umi_core.cli import app
 from umi_core.cli.common import JsonOpt, console, err_console, fail
-from umi_core.compose import Compose, ComposeError, load
+from umi_core.compose import SIM_COMPOSE, SIM_COMPOSE_SHOWN, Compose, ComposeError, load
 
 # --link NAME -> the key expression the delay goes on, and the compose parameter whose modelled latency on that
 # link is set to 0 for the sweep (so the swept value is the whole modelled latency there, not an addition).
@@ -101,8 +101,8 @@ def latency_sweep(
     link: Annotated[str, typer.Option("--link", help=f"where the delay goes: {' | '.join(SWEEP_LINKS)}")],
     values: ValuesOpt,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="sim-in-the-loop episodes per value")] = 1,
-    compose: Annotated[Path, typer.Option("--compose", help="the sim-in-the-loop composition")] = Path(
-        "compose/sim.yaml"),
+    compose: Annotated[Path, typer.Option("--compose", help="the sim-in-the-loop composition",
+                                          show_default=SIM_COMPOSE_SHOWN)] = SIM_COMPOSE,
     trajectory_s: Annotated[float, typer.Option("--trajectory-s", help="length of each episode's toss")] = 15.0,
     set_: Annotated[list[str] | None, typer.Option("--set", help="SERVICE.PARAM=VALUE (repeatable)")] = None,
     out: Annotated[Path, typer.Option("--out", help="folder for the table (JSON), the PNG and the recordings")] = Path(
