@@ -477,3 +477,7 @@ services:
     assert not out.exists()
     res = run_cli("replay", str(tmp_path / "missing.mcap"), "--connect", "tcp/127.0.0.1:1")
     assert res.returncode == 2 and "does not exist" in " ".join(res.stderr.split())
+    not_mcap = tmp_path / "run.npz"
+    not_mcap.write_bytes(b"PK\x03\x04 a zip, not a recording")
+    res = run_cli("replay", str(not_mcap), "--connect", "tcp/127.0.0.1:1")
+    assert res.returncode == 2 and "is not an MCAP file" in " ".join(res.stderr.split()), res.stderr

@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 from mcap.exceptions import McapError
+from mcap.writer import MCAP0_MAGIC
 from rich.live import Live
 from rich.table import Table
 from rich.text import Text
@@ -203,6 +204,10 @@ def replay_cmd(
         fail(f"--speed must be positive, got {speed:g}")
     if not file.is_file():
         fail(f"{file} does not exist")
+    with file.open("rb") as f:
+        if f.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:  # before joining the bus: the file's fault is said first
+            fail(f"{file} is not an MCAP file (it does not start with MCAP's magic bytes); umi record and the "
+                 "recorder service write them")
     bus = open_bus(compose, connect, source="umi-replay")
     stats = rec.ReplayStats()
 
