@@ -22,7 +22,7 @@ app.add_typer(bench_app, name="bench")
 
 @bench_app.command()
 def bus(
-    rounds: Annotated[int, typer.Option(help="round trips per path")] = 2000,
+    rounds: Annotated[int, typer.Option(min=1, help="round trips per path")] = 2000,
     as_json: JsonOpt = False,
 ) -> None:
     """Round trip of a JointState-size message: typed layer vs raw zenoh-python, same session config."""
@@ -50,7 +50,7 @@ def bus(
 
 @bench_app.command()
 def sim(
-    seconds: Annotated[float, typer.Option(help="simulated seconds per real-time-factor run")] = 5.0,
+    seconds: Annotated[float, typer.Option(min=0.1, help="simulated seconds per real-time-factor run")] = 5.0,
     warp_worlds: Annotated[str, typer.Option(help="MuJoCo Warp world counts, comma-separated ('' = none)")] = "1,64",
     device: Annotated[str | None, typer.Option(help="warp device: cuda:0, cpu (default: a GPU if present)")] = None,
     cpu_rtf: Annotated[bool, typer.Option("--cpu-rtf/--no-cpu-rtf", help="measure the CPU service")] = True,
@@ -61,7 +61,12 @@ def sim(
         from umi_sim.bench import run_sim_bench
     except ImportError as exc:
         fail(f"the simulator is not installed ({exc}): pip install -e '.[sim]'")
-    worlds = [int(w) for w in warp_worlds.split(",") if w.strip()]
+    try:
+        worlds = [int(w) for w in warp_worlds.split(",") if w.strip()]
+    except ValueError:
+        fail(f"--warp-worlds {warp_worlds!r}: give world counts separated by commas, e.g. 1,64")
+    if any(w < 1 for w in worlds):
+        fail(f"--warp-worlds {warp_worlds!r}: each world count must be at least 1")
     with console.status("measuring the simulator"):
         result = run_sim_bench(seconds, worlds, device=device, cpu_rtf=cpu_rtf)
     result["machine"] = platform.node()
@@ -76,9 +81,10 @@ def sim(
 
 @bench_app.command()
 def wbc(
-    steps: Annotated[int, typer.Option(help="control steps timed for the compute part")] = 3000,
+    steps: Annotated[int, typer.Option(min=1, help="control steps timed for the compute part")] = 3000,
     core: Annotated[int, typer.Option(help="CPU core to pin the compute part to (-1: no pinning)")] = 0,
-    stack_seconds: Annotated[float, typer.Option(help="seconds of toss per stack run (0: compute only)")] = 10.0,
+    stack_seconds: Annotated[float, typer.Option(min=0.0, help="seconds of toss per stack run (0: compute only)")] \
+        = 10.0,
     compose: Annotated[Path, typer.Option(help="the sim stack", show_default=SIM_COMPOSE_SHOWN)] = SIM_COMPOSE,
     as_json: JsonOpt = False,
 ) -> None:
@@ -119,12 +125,12 @@ def wbc(
 def policy(
     encoder: Annotated[str, typer.Option(help="timm encoder, or 'none' for a low-dim-only policy (a CPU check)")]
     = "vit_base_patch16_clip_224.openai",
-    horizon: Annotated[int, typer.Option(help="action steps output (the toss task: 64)")] = 64,
+    horizon: Annotated[int, typer.Option(min=1, help="action steps output (the toss task: 64)")] = 64,
     down_dims: Annotated[str, typer.Option(help="the U-Net's channels per level (UMI: 256,512,1024)")]
     = "256,512,1024",
     device: Annotated[str | None, typer.Option(help="cuda:0 or cpu (default: a GPU if present)")] = None,
-    runs: Annotated[int, typer.Option(help="timed inferences per variant")] = 50,
-    e2e_seconds: Annotated[float, typer.Option(help="seconds of the end-to-end part (0: skip)")] = 10.0,
+    runs: Annotated[int, typer.Option(min=1, help="timed inferences per variant")] = 50,
+    e2e_seconds: Annotated[float, typer.Option(min=0.0, help="seconds of the end-to-end part (0: skip)")] = 10.0,
     out: Annotated[Path | None, typer.Option(help="also write the JSON here (docs/results/policy/bench.json)")]
     = None,
     as_json: JsonOpt = False,

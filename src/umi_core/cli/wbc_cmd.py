@@ -23,10 +23,10 @@ def train(
     trajectories: Annotated[Path, typer.Option("--trajectories", "-t", help="trajectory set (.npz, umi traj)")],
     out: Annotated[Path, typer.Option("--out", "-o", help="run directory")] = Path("runs/wbc"),
     variant: Annotated[str, typer.Option(help=f"one of {', '.join(VARIANTS)} (paper Table 1)")] = "ours",
-    iterations: Annotated[int, typer.Option(help="PPO iterations")] = 1500,
-    envs: Annotated[int, typer.Option(help="parallel environments")] = 4096,
+    iterations: Annotated[int, typer.Option(min=1, help="PPO iterations")] = 1500,
+    envs: Annotated[int, typer.Option(min=1, help="parallel environments")] = 4096,
     device: Annotated[str, typer.Option(help="cuda:0 or cpu")] = "cuda:0",
-    steps_per_env: Annotated[int, typer.Option(help="rollout length per iteration")] = 24,
+    steps_per_env: Annotated[int, typer.Option(min=1, help="rollout length per iteration")] = 24,
     seed: int = 0,
     resume: Annotated[Path | None, typer.Option(help="an rsl-rl checkpoint (model_<it>.pt) to continue")] = None,
     minutes: Annotated[float | None, typer.Option(help="stop at the first checkpoint after this wall-clock time")]
@@ -102,9 +102,9 @@ def train(
 def evaluate(
     checkpoint: Annotated[Path, typer.Option("--checkpoint", "-c", help="exported controller directory")],
     trajectories: Annotated[Path, typer.Option("--trajectories", "-t", help="trajectory set (.npz)")],
-    episodes: Annotated[int, typer.Option(help="episodes, run in parallel")] = 500,
+    episodes: Annotated[int, typer.Option(min=1, help="episodes, run in parallel")] = 500,
     device: Annotated[str, typer.Option(help="cpu or cuda:0")] = "cpu",
-    seconds: Annotated[float, typer.Option(help="episode length (paper: 17 s)")] = 17.0,
+    seconds: Annotated[float, typer.Option(min=0.1, help="episode length (paper: 17 s)")] = 17.0,
     seed: int = 1,
     randomise: Annotated[bool, typer.Option("--randomise/--nominal", help="the paper's domain randomisation, or "
                                             "the nominal robot (the controller's own precision)")] = True,
