@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import multiprocessing
 import time
 from pathlib import Path
 
@@ -56,6 +57,14 @@ def _resumable(path: Path, meta: dict):
         raise ValueError(f"{path} was trained with other settings ({changes}): resume with the same options, or "
                          "start a new run in another --out")
     return prior
+
+
+def loader_context() -> multiprocessing.context.BaseContext:
+    """Data-loader workers are forks of a fork server that has imported the dataset's modules (torch among them)
+    once, so a worker starts in about what unpickling the dataset takes rather than in a fresh import of torch."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["umi_policy.dataset"])  # only read when the server starts: the first time
+    return ctx
 
 
 def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", cameras: tuple[str, ...] = ("camera0_rgb",),
@@ -123,8 +132,13 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     gen = torch.Generator().manual_seed(seed + start)
     # Workers decode the JPEG-XL frames (each opens its own store: UmiDataset.__getstate__); on a GPU the
     # images are what a step waits for.
+    # They start from a fork server, not as forks of this process: a fork of a process that has run threads
+    # (torch's pool, a Zenoh session's runtime, a test suite's earlier tests) can wait forever on a lock that no
+    # thread of the child will release (once seen in CI: 300 s in a tensor's hand-over from a worker). Python 3.14
+    # starts processes this way by default on Linux.
     loading = {"num_workers": num_workers, "persistent_workers": num_workers > 0,
-               "pin_memory": str(device).startswith("cuda")}
+               "pin_memory": str(device).startswith("cuda"),
+               "multiprocessing_context": loader_context() if num_workers > 0 else None}
     loader = torch.utils.data.DataLoader(train_set, batch_size=batch_size, shuffle=True, drop_last=False,
                                          generator=gen, **loading)
     val_loader = (torch.utils.data.DataLoader(val_set, batch_size=batch_size, **loading)
