@@ -183,27 +183,37 @@ def test_data_loader_workers_train_on_the_same_batches(dataset, tmp_path):
     assert len(losses[0]) == 3 and losses[0] == losses[1]
 
 
+FORKED_READER = """
+import os, sys, torch
+from umi_policy.dataset import UmiDataset
+ds = UmiDataset(sys.argv[1], image_keys=("camera0_rgb",), image_horizon=2, proprio_horizon=2, output_steps=16,
+                down_sample_steps=3)
+ds[0]  # this process opens the store
+class Probe(torch.utils.data.Dataset):
+    def __len__(self):
+        return 2
+    def __getitem__(self, i):
+        ds[i]
+        return torch.tensor([ds._root_pid, os.getpid()])
+loader = torch.utils.data.DataLoader(Probe(), batch_size=2, num_workers=1, multiprocessing_context="fork")
+pids = next(iter(loader))
+print(int((pids[:, 0] == pids[:, 1]).all()), int(pids[0, 1] != os.getpid()))
+"""
+
+
 def test_each_process_reads_images_from_its_own_store(dataset):
     """A data-loader worker forked after this process read frames opens the dataset's zip again: sharing the
     parent's file (its offset) interleaves the reads of several processes, which then fail their CRC checks
-    (seen on the GPU machine's 12 workers once training read its fixed evaluation batch first)."""
-    import os
+    (seen on the GPU machine's 12 workers once training read its fixed evaluation batch first). The fork is made
+    from a fresh interpreter: a fork of this test process, which has run threads, may hang (see train.py)."""
+    import subprocess
+    import sys
 
     path, _ = dataset
-    ds = UmiDataset(path, image_keys=("camera0_rgb",), image_horizon=2, proprio_horizon=2, output_steps=16,
-                    down_sample_steps=3)
-    ds[0]  # this process opens the store
-
-    class Probe(torch.utils.data.Dataset):
-        def __len__(self):
-            return 2
-
-        def __getitem__(self, i):
-            ds[i]
-            return torch.tensor([ds._root_pid, os.getpid()])
-
-    pids = next(iter(torch.utils.data.DataLoader(Probe(), batch_size=2, num_workers=1)))
-    assert (pids[:, 0] == pids[:, 1]).all() and int(pids[0, 1]) != os.getpid()
+    out = subprocess.run([sys.executable, "-c", FORKED_READER, str(path)], capture_output=True, text=True,
+                         timeout=120, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["1", "1"]  # the worker read with its own store, and it was another process
 
 
 def test_a_camera_policy_needs_timm_or_trains_with_it(dataset, tmp_path):
