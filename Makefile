@@ -36,7 +36,8 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests tools services robots
-	$(BIN)/python -m pytest -q
+	# The slowest tests are listed: CI's log shows where its time goes (the 20-minute aim on 2 cores).
+	$(BIN)/python -m pytest -q --durations=15
 
 # Regenerate src/umi_msgs from proto/ (tests fail if the committed code drifts from this).
 proto: $(STAMP)

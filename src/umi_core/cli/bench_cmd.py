@@ -79,12 +79,14 @@ def sim(
     console.print(table)
 
 
+StackSecondsOpt = Annotated[float, typer.Option(min=0.0, help="seconds of toss per stack run (0: compute only)")]
+
+
 @bench_app.command()
 def wbc(
     steps: Annotated[int, typer.Option(min=1, help="control steps timed for the compute part")] = 3000,
     core: Annotated[int, typer.Option(help="CPU core to pin the compute part to (-1: no pinning)")] = 0,
-    stack_seconds: Annotated[float, typer.Option(min=0.0, help="seconds of toss per stack run (0: compute only)")] \
-        = 10.0,
+    stack_seconds: StackSecondsOpt = 10.0,
     compose: Annotated[Path, typer.Option(help="the sim stack", show_default=SIM_COMPOSE_SHOWN)] = SIM_COMPOSE,
     as_json: JsonOpt = False,
 ) -> None:
