@@ -219,6 +219,9 @@ def _e2e_run(policy: DiffusionPolicy, bus, proc, seconds: float) -> dict:
                                                        "sent no trajectory in 300 s"))
         latencies.clear()
         time.sleep(seconds)
+        if not latencies:
+            raise RuntimeError(f"the policy server sent no trajectory in the {seconds:g} s timed (its chunks "
+                               "come less often than that: time it for longer)")
         return {"latencies": list(latencies), "server": dict(statuses[-1].metrics) if statuses else {}}
     finally:
         stop.set()
