@@ -219,6 +219,34 @@ def test_training_ends_an_episode_on_every_contact_the_evaluation_counts(env, to
     assert official == set(SPEC.termination_bodies)
 
 
+def test_the_graphed_physics_equals_launching_each_kernel(toss_file):
+    """The physics and step1 run as Warp graphs on the CPU too (replayed in C++): bitwise what launching each
+    kernel from Python gives, over steps with pushes of random actions and a reset of one env."""
+    import warp as wp
+
+    from umi_traj.trajset import TrajectorySet
+    from umi_wbc.train import env as env_module
+
+    def run(graphs: bool) -> list[torch.Tensor]:
+        env = WbcEnv(env_config(num_envs=2, seed=3), TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+        if not graphs:  # what the step did before the CPU had graphs
+            env._physics = env._substeps
+            env._step1 = lambda: env_module.mjw.step1(env.m, env.d)
+        gen = torch.Generator().manual_seed(0)
+        out = []
+        for k in range(12):
+            if k == 6:
+                env._reset(torch.tensor([True, False]))
+            obs, _, _, _ = env.step(torch.rand(2, 18, generator=gen) - 0.5)
+            out.append(obs["actor"].clone())
+        assert (env._graph is not None) == graphs and (env._fwd_graph is not None) == graphs
+        return out
+
+    with wp.ScopedDevice("cpu"):
+        graphed, launched = run(True), run(False)
+    assert all(torch.equal(a, b) for a, b in zip(graphed, launched, strict=True))
+
+
 def test_the_step_updates_the_envs_state_in_place(toss_file):
     """Every state tensor keeps its storage across steps, resets and a curriculum restore (what a CUDA graph of
     the step needs: it reads the storage it was captured with); only the step's per-env results are new."""

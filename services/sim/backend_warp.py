@@ -125,19 +125,20 @@ class WarpBackend(Backend):
             self._upload_targets()
         with wp.ScopedDevice(self.device):
             done = 0
-            if self.device.is_cuda:
-                if self._graph is None:
-                    # Capture graph_steps steps once (the first launch of each kernel compiles it, outside).
-                    self._one_step()
-                    done += 1
-                    with wp.ScopedCapture() as capture:
-                        for _ in range(self._graph_steps):
-                            self._one_step()
-                    self._graph = capture.graph
-                    done += self._graph_steps
-                while n_steps - done >= self._graph_steps:
-                    wp.capture_launch(self._graph)
-                    done += self._graph_steps
+            # graph_steps steps as one graph on either device (a CUDA graph; on the CPU, Warp replays the recorded
+            # launches in C++ rather than each from Python).
+            if self._graph is None:
+                # The first launch of each kernel compiles it, outside the capture. Capturing records the steps
+                # without executing them: the loop below runs them.
+                self._one_step()
+                done += 1
+                with wp.ScopedCapture() as capture:
+                    for _ in range(self._graph_steps):
+                        self._one_step()
+                self._graph = capture.graph
+            while n_steps - done >= self._graph_steps:
+                wp.capture_launch(self._graph)
+                done += self._graph_steps
             while done < n_steps:
                 self._one_step()
                 done += 1

@@ -197,28 +197,27 @@ class WbcEnv(VecEnv):
                       outputs=[self._wp_pos_hist, self._wp_rot_hist])
 
     def _physics(self) -> None:
+        # A graph on either device: a CUDA graph on a GPU; on the CPU, Warp replays the recorded launches in C++
+        # instead of launching each kernel from Python (docs/wbc.md: the CPU step's speed-up; bitwise the same).
         with wp.ScopedDevice(self._wp_device):
-            if self._wp_device.is_cuda:
-                if self._graph is None:
-                    # The first policy step runs uncaptured (compiling every kernel); capturing records the
-                    # same launches without executing them, for every later step.
-                    self._substeps()
-                    with wp.ScopedCapture() as capture:
-                        self._substeps()
-                    self._graph = capture.graph
-                    return
-                wp.capture_launch(self._graph)
-            else:
+            if self._graph is None:
+                # The first policy step runs uncaptured (compiling every kernel); capturing records the same
+                # launches without executing them, for every later step.
                 self._substeps()
+                with wp.ScopedCapture() as capture:
+                    self._substeps()
+                self._graph = capture.graph
+                return
+            wp.capture_launch(self._graph)
 
     def _step1(self) -> None:
         """Positions and velocities of a state written from torch (resets, pushes) for every world (step1 again
-        on an untouched world recomputes the same values). On a GPU, step1 is a CUDA graph too, so it costs no
-        Python launches."""
+        on an untouched world recomputes the same values). It is a graph too (see _physics), so it costs no Python
+        launches."""
         with wp.ScopedDevice(self._wp_device):
             if self._fwd_graph is not None:
                 wp.capture_launch(self._fwd_graph)
-            elif self._wp_device.is_cuda and self._fwd_compiled:
+            elif self._fwd_compiled:
                 with wp.ScopedCapture() as capture:  # records without executing: launch it below
                     mjw.step1(self.m, self.d)
                 self._fwd_graph = capture.graph
