@@ -42,7 +42,7 @@ def sim_compose(tmp_path, monkeypatch):
 @pytest.fixture(scope="module")
 def offline_eval(tmp_path_factory):
     """``offline_eval(kind)``: the offline evaluation of the trajectory an episode replays (the training
-    environment, full randomisation, 2 episodes on the CPU; ~1 min here), computed once per kind for the module:
+    environment, full randomisation, 2 episodes on the CPU; ~10 s here), computed once per kind for the module:
     the toss is scored against it twice."""
     results: dict[str, dict] = {}
 
