@@ -24,7 +24,10 @@ $(STAMP): pyproject.toml Makefile src/umi_core/_wire.c
 	@[ -x $(BIN)/python ] || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# torch (when an extra asks for it) is pinned to 2.13.0, whose CPU build these machines hold offline.
-	$(BIN)/python -m pip install -q -e ".[$(TEST_EXTRAS)]"
+	$(BIN)/python -m pip install -q --no-compile -e ".[$(TEST_EXTRAS)]"
+	# Byte-compiled on every core (pip compiles one file at a time: ~50 s of a 2-core install, ~30 s this way).
+	# Files that are not Python 3 (a few packages ship templates) fail here as they do under pip: ignored.
+	@$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null 2>&1 || true
 	@rm -f $(VENV)/.installed-*
 	@touch $@
 
