@@ -127,7 +127,7 @@ class WarpBackend(Backend):
             done = 0
             # graph_steps steps as one graph on either device (a CUDA graph; on the CPU, Warp replays the recorded
             # launches in C++ rather than each from Python).
-            if self._graph is None:
+            if self._graph is None and n_steps > 0:
                 # The first launch of each kernel compiles it, outside the capture. Capturing records the steps
                 # without executing them: the loop below runs them.
                 self._one_step()
