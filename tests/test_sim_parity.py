@@ -92,7 +92,7 @@ def test_sensors_and_contacts_agree(traces):
 
 
 def test_warp_steps_are_counted_as_run_through_its_graph():
-    """The Warp backend runs its steps as a captured graph of four (on the CPU too): capturing executes nothing,
+    """The Warp backend runs each step as a captured graph (on the CPU too): capturing executes nothing,
     so every step asked for must still run once, the first call's included (simulated time tells)."""
     sim = make_backend("warp", RobotModel(), n_robots=2, device="cpu")
     for n_steps, total in ((0, 0), (10, 10), (3, 13), (8, 21)):

@@ -205,6 +205,20 @@ def test_sim_check_json_has_the_keys_of_the_issue():
     assert r["n_joints"] == 18 and r["non_foot_contacts"] == []
 
 
+def test_bench_sim_reports_the_service_rate_and_warp_steps_batched_and_one_by_one():
+    from helpers import umi_cli
+
+    out = umi_cli("bench", "sim", "--json", "--seconds", "0.5", "--warp-worlds", "1", "--device", "cpu",
+                  timeout_s=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["cpu_realtime_factor_camera_off"] > r["cpu_realtime_factor_camera_on"] > 0
+    assert r["warp_device"] == "cpu" and r["warp_1_worlds_steps_per_s"] > 0
+    # One step per call (as the service steps) replays the same graph: not the ~50x of launching each kernel
+    # from Python (docs/sim.md); a generous bound for a loaded machine.
+    assert r["warp_1_worlds_one_by_one_step_ms"] < 10 * r["warp_1_worlds_step_ms"]
+
+
 def test_the_camera_renders_below_the_physics_priority():
     # The wrist camera's render thread (and Mesa's threads it starts) yield to the simulation loop: a slow frame
     # lowers the camera rate, not the physics' (docs/wbc_service.md measures the control path with and without).

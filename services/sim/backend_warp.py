@@ -47,8 +47,7 @@ def _pd_kernel(
 class WarpBackend(Backend):
     name = "warp"
 
-    def __init__(self, model: RobotModel, n_robots: int = 1, device: str | None = None,
-                 graph_steps: int = 4):
+    def __init__(self, model: RobotModel, n_robots: int = 1, device: str | None = None):
         super().__init__(model, n_robots)
         assert FREE_QPOS == 7 and FREE_QVEL == 6  # the kernel's offsets
         self.device = wp.get_device(device) if device else wp.get_device()
@@ -74,7 +73,6 @@ class WarpBackend(Backend):
             "kp": np.tile(hold.kp, (n, 1)), "kd": np.tile(hold.kd, (n, 1)),
         }
         self._targets_dirty = True
-        self._graph_steps = graph_steps
         self._graph = None
         self._rows_cache: tuple[int, dict[str, np.ndarray]] | None = None
         self.reset()
@@ -125,23 +123,18 @@ class WarpBackend(Backend):
             self._upload_targets()
         with wp.ScopedDevice(self.device):
             done = 0
-            # graph_steps steps as one graph on either device (a CUDA graph; on the CPU, Warp replays the recorded
-            # launches in C++ rather than each from Python).
+            # One step as a graph on either device (a CUDA graph; on the CPU, Warp replays the recorded launches
+            # in C++ rather than each from Python), launched once per step: the service steps one at a time.
             if self._graph is None and n_steps > 0:
-                # The first launch of each kernel compiles it, outside the capture. Capturing records the steps
-                # without executing them: the loop below runs them.
+                # The first launch of each kernel compiles it, outside the capture. Capturing records the step
+                # without executing it.
                 self._one_step()
-                done += 1
+                done = 1
                 with wp.ScopedCapture() as capture:
-                    for _ in range(self._graph_steps):
-                        self._one_step()
+                    self._one_step()
                 self._graph = capture.graph
-            while n_steps - done >= self._graph_steps:
+            for _ in range(n_steps - done):
                 wp.capture_launch(self._graph)
-                done += self._graph_steps
-            while done < n_steps:
-                self._one_step()
-                done += 1
         self.step_count += n_steps
         self._rows_cache = None
 

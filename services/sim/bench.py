@@ -52,8 +52,15 @@ def warp_steps_per_s(n_worlds: int, device: str | None, seconds: float = 3.0) ->
         if wall_s > seconds / 4 or n >= 4096:
             break
         n *= 4
+    # As the service steps: one call per physics step (it publishes every step), the same number of steps.
+    t0 = time.perf_counter()
+    for _ in range(n):
+        sim.step(1)
+    sim.host_arrays()
+    one_by_one_s = time.perf_counter() - t0
     return {"worlds": n_worlds, "device": str(sim.device), "steps": n, "wall_s": wall_s,
-            "physics_steps_per_s": n_worlds * n / wall_s, "step_ms": wall_s / n * 1e3}
+            "physics_steps_per_s": n_worlds * n / wall_s, "step_ms": wall_s / n * 1e3,
+            "one_by_one_step_ms": one_by_one_s / n * 1e3}
 
 
 def run_sim_bench(sim_seconds: float = 5.0, warp_worlds: list[int] | None = None, device: str | None = None,
@@ -70,6 +77,7 @@ def run_sim_bench(sim_seconds: float = 5.0, warp_worlds: list[int] | None = None
         r = warp_steps_per_s(n, device)
         result[f"warp_{n}_worlds_steps_per_s"] = r["physics_steps_per_s"]
         result[f"warp_{n}_worlds_step_ms"] = r["step_ms"]
+        result[f"warp_{n}_worlds_one_by_one_step_ms"] = r["one_by_one_step_ms"]
         result["warp_device"] = r["device"]
     worlds = sorted(warp_worlds or [])
     if len(worlds) >= 2:
