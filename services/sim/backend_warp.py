@@ -44,6 +44,30 @@ def _pd_kernel(
     ctrl[world, j] = wp.clamp(tau, -torque_limit[j], torque_limit[j])
 
 
+class WarpGraph:
+    """``fn`` (Warp launches on ``device`` only) run as a graph: a CUDA graph on a GPU; on the CPU, Warp replays the
+    recorded launches in C++ rather than each from Python. Every call runs ``fn`` once: the first launches its
+    kernels one by one (compiling them, outside any capture), the second records them (recording executes
+    nothing) and launches the graph, the later ones launch it. What ``fn`` reads and writes must stay in the same
+    storage."""
+
+    def __init__(self, fn, device: wp.context.Device):
+        self.fn, self.device = fn, device
+        self.graph, self._compiled = None, False
+
+    def __call__(self) -> None:
+        with wp.ScopedDevice(self.device):
+            if self.graph is None and not self._compiled:
+                self.fn()
+                self._compiled = True
+                return
+            if self.graph is None:
+                with wp.ScopedCapture() as capture:
+                    self.fn()
+                self.graph = capture.graph
+            wp.capture_launch(self.graph)
+
+
 class WarpBackend(Backend):
     name = "warp"
 
@@ -73,7 +97,7 @@ class WarpBackend(Backend):
             "kp": np.tile(hold.kp, (n, 1)), "kd": np.tile(hold.kd, (n, 1)),
         }
         self._targets_dirty = True
-        self._graph = None
+        self._graph = WarpGraph(self._one_step, self.device)  # a step, as the service steps: one at a time
         self._rows_cache: tuple[int, dict[str, np.ndarray]] | None = None
         self.reset()
 
@@ -121,20 +145,8 @@ class WarpBackend(Backend):
     def step(self, n_steps: int = 1) -> None:
         if self._targets_dirty:
             self._upload_targets()
-        with wp.ScopedDevice(self.device):
-            done = 0
-            # One step as a graph on either device (a CUDA graph; on the CPU, Warp replays the recorded launches
-            # in C++ rather than each from Python), launched once per step: the service steps one at a time.
-            if self._graph is None and n_steps > 0:
-                # The first launch of each kernel compiles it, outside the capture. Capturing records the step
-                # without executing it.
-                self._one_step()
-                done = 1
-                with wp.ScopedCapture() as capture:
-                    self._one_step()
-                self._graph = capture.graph
-            for _ in range(n_steps - done):
-                wp.capture_launch(self._graph)
+        for _ in range(n_steps):
+            self._graph()
         self.step_count += n_steps
         self._rows_cache = None
 

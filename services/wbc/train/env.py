@@ -23,7 +23,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from umi_robots import RobotSpec, load_spec
-from umi_sim.backend_warp import _pd_kernel  # the one PD law of the Warp side (tau clipped)
+from umi_sim.backend_warp import WarpGraph, _pd_kernel  # the one PD law of the Warp side (tau clipped)
 from umi_sim.model import RobotModel
 from umi_traj.packed import PackedTrajectories
 from umi_wbc.geometry import quat_from_euler_xyz, quat_from_yaw, quat_to_mat, rotation_angle, se3
@@ -142,8 +142,9 @@ class WbcEnv(VecEnv):
         self.tcp_pos_hist = torch.zeros(self._hist_new + cfg.decimation, n, 3, **f32)
         self.tcp_rot_hist = torch.zeros(self._hist_new + cfg.decimation, n, 3, 3, **f32)
         self._wp_pos_hist, self._wp_rot_hist = wp.from_torch(self.tcp_pos_hist), wp.from_torch(self.tcp_rot_hist)
-        self._graph = None
-        self._fwd_graph, self._fwd_compiled = None, False
+        # The physics substeps and step1 as graphs (on a GPU or the CPU), built at their first call.
+        self._physics_graph = WarpGraph(self._substeps, self._wp_device)
+        self._step1_graph = WarpGraph(lambda: mjw.step1(self.m, self.d), self._wp_device)
 
         # --- indices ------------------------------------------------------------------------------------
         m = self.model
@@ -197,34 +198,20 @@ class WbcEnv(VecEnv):
                       outputs=[self._wp_pos_hist, self._wp_rot_hist])
 
     def _physics(self) -> None:
-        # A graph on either device: a CUDA graph on a GPU; on the CPU, Warp replays the recorded launches in C++
-        # instead of launching each kernel from Python (docs/wbc.md: the CPU step's speed-up; bitwise the same).
-        with wp.ScopedDevice(self._wp_device):
-            if self._graph is None:
-                # The first policy step runs uncaptured (compiling every kernel); capturing records the same
-                # launches without executing them, for every later step.
-                self._substeps()
-                with wp.ScopedCapture() as capture:
-                    self._substeps()
-                self._graph = capture.graph
-                return
-            wp.capture_launch(self._graph)
+        self._physics_graph()
 
     def _step1(self) -> None:
         """Positions and velocities of a state written from torch (resets, pushes) for every world (step1 again
-        on an untouched world recomputes the same values). It is a graph too (see _physics), so it costs no Python
-        launches."""
-        with wp.ScopedDevice(self._wp_device):
-            if self._fwd_graph is not None:
-                wp.capture_launch(self._fwd_graph)
-            elif self._fwd_compiled:
-                with wp.ScopedCapture() as capture:  # records without executing: launch it below
-                    mjw.step1(self.m, self.d)
-                self._fwd_graph = capture.graph
-                wp.capture_launch(self._fwd_graph)
-            else:
-                mjw.step1(self.m, self.d)  # the first call compiles the kernels, outside any capture
-                self._fwd_compiled = True
+        on an untouched world recomputes the same values), as a graph: no Python launches."""
+        self._step1_graph()
+
+    @property
+    def _graph(self):  # the physics graph once captured (None before): what the bench and the tests look at
+        return self._physics_graph.graph
+
+    @property
+    def _fwd_graph(self):
+        return self._step1_graph.graph
 
     def _record_reset_tcp(self, reset: torch.Tensor) -> None:
         """The TCP record of the envs in ``reset`` (a mask) starts at their new pose (after step1)."""
