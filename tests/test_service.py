@@ -16,6 +16,7 @@ from helpers import REPO_ROOT, TESTS_DIR, child_env, free_port, wait_for
 from umi_core import msgs
 from umi_core.bus import Bus, zenoh_config
 from umi_core.service import RateLoop
+from umi_core.signals import StopSignals
 
 COMPOSE = """
 name: t
@@ -197,3 +198,24 @@ def test_events_that_differ_only_in_their_numbers_are_logged_once(caplog):
             log.warning(alike(text), "%s", text)
     assert [r.getMessage() for r in caplog.records] == [texts[0], texts[3], texts[4]]
     assert alike("TRACK -> HOLD: policy server 'a2' is gone") == "TRACK -> HOLD: policy server 'a#' is gone"
+
+
+def test_a_signal_stops_even_while_the_main_thread_holds_the_lock_that_stopping_takes():
+    # The handler runs in the main thread, between two bytecodes: here inside `with lock`, as it may run inside
+    # threading.Event.wait() holding the event's lock. Called from the handler, the callback would wait forever.
+    lock = threading.Lock()
+    got: list[int] = []
+
+    def callback(signum: int) -> None:
+        with lock:
+            got.append(signum)
+
+    previous = signal.getsignal(signal.SIGUSR1)
+    with StopSignals(callback, (signal.SIGUSR1,)):
+        with lock:
+            os.kill(os.getpid(), signal.SIGUSR1)
+            time.sleep(0.2)  # the Python-level handler runs in here
+            assert got == []
+        assert wait_for(lambda: got, 5.0, what="the callback") == [signal.SIGUSR1]
+    assert signal.getsignal(signal.SIGUSR1) is previous
+    assert signal.set_wakeup_fd(-1) == -1  # closed: the process's wakeup fd is unset again

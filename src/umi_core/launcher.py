@@ -42,6 +42,7 @@ from google.protobuf.message import DecodeError
 from umi_core.compose import Compose, ComposeError, RestartSpec, load, service_config
 from umi_core.netem import ENV_VAR as NETEM_ENV_VAR
 from umi_core.netem import parse_rules
+from umi_core.signals import StopSignals
 
 EXIT_CONFIG = 78  # a child exiting with this is never restarted (umi_core.run / umi_core.router)
 STATE_DIR_ENV = "UMI_STATE_DIR"
@@ -547,22 +548,17 @@ class Supervisor:
         self._signals += 1
         self._stop.set()
 
-    def _install_signal_handlers(self) -> None:
+    def _install_signal_handlers(self) -> StopSignals | None:
         if threading.current_thread() is not threading.main_thread():
-            return  # the caller stops us with request_stop()
-
-        # Only flags here: the handler runs in the main thread, which may hold the print lock at that moment.
-        def _handler(signum, _frame):
-            self.request_stop(signum)
-
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            signal.signal(sig, _handler)
+            return None  # the caller stops us with request_stop()
+        # request_stop runs on a thread of its own, not in the handler: see umi_core.signals.
+        return StopSignals(self.request_stop, (signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
 
     # --- main loop ------------------------------------------------------------------------------------------
     def run(self) -> int:
         """Start everything, supervise until stopped; returns the exit code of ``umi up``."""
         self.logs_dir.mkdir(parents=True, exist_ok=True)
-        self._install_signal_handlers()
+        signals = self._install_signal_handlers()
         self._write_state()
         hosts = ", ".join(self._hosts())
         self.say(
@@ -608,6 +604,8 @@ class Supervisor:
             except FileNotFoundError:
                 pass
             self.say("stopped")
+            if signals is not None:
+                signals.close()  # only now: a second signal during the stop above kills what is still stopping
         return code
 
     def _supervise(self) -> int:

@@ -18,6 +18,7 @@ import sys
 import threading
 
 from umi_core.logutil import setup_logging
+from umi_core.signals import StopSignals
 
 EXIT_CONFIG = 78  # as umi_core.run: the launcher does not restart a child that exits with it
 
@@ -67,26 +68,24 @@ def main(argv: list[str] | None = None) -> int:
 
     stop = threading.Event()
 
-    def _on_signal(signum, _frame):
+    def _on_signal(signum: int) -> None:
         log.info("received %s, stopping", signal.Signals(signum).name)
         stop.set()
 
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-
-    config = zenoh_config(mode="router", listen=args.listen, multicast_scouting=False, extra=extra)
-    try:
-        session = zenoh.open(config)
-    except zenoh.ZError as exc:  # e.g. "Address already in use"; its text spans several lines
-        # Keep the OS reason, drop the Rust source locations that zenoh appends.
-        reason = re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(exc).split()))
-        print(f"error: the router cannot listen on {', '.join(args.listen)}: {reason}", file=sys.stderr)
-        return EXIT_CONFIG
-    log.info("router %s listening on %s", session.info.zid(), ", ".join(args.listen))
-    try:
-        stop.wait()
-    finally:
-        session.close()
+    with StopSignals(_on_signal):  # called from a thread of its own: see umi_core.signals
+        config = zenoh_config(mode="router", listen=args.listen, multicast_scouting=False, extra=extra)
+        try:
+            session = zenoh.open(config)
+        except zenoh.ZError as exc:  # e.g. "Address already in use"; its text spans several lines
+            # Keep the OS reason, drop the Rust source locations that zenoh appends.
+            reason = re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(exc).split()))
+            print(f"error: the router cannot listen on {', '.join(args.listen)}: {reason}", file=sys.stderr)
+            return EXIT_CONFIG
+        log.info("router %s listening on %s", session.info.zid(), ", ".join(args.listen))
+        try:
+            stop.wait()
+        finally:
+            session.close()
     log.info("router stopped")
     return 0
 

@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     service = cls(args.service, cfg, bus)
     if sched_problem:
         service.event(sched_problem)
-    install_signal_handlers(service)
+    signals = install_signal_handlers(service)
     reporter = StatusReporter(service)
     reporter.start()
     code = 0
@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         reporter.close()
         bus.close()
+        signals.close()
     return code
 
 

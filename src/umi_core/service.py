@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict
 from umi_core import msgs
 from umi_core.bus import Bus
 from umi_core.logutil import RateLimitedLog, alike
+from umi_core.signals import StopSignals
 from umi_core.streams import SERVICE_TOKEN
 
 State = msgs.ServiceStatus.State
@@ -346,10 +347,10 @@ class StatusReporter:
                 pass
 
 
-def install_signal_handlers(service: Service) -> None:
-    def _handler(signum, _frame):
+def install_signal_handlers(service: Service) -> StopSignals:
+    """SIGINT/SIGTERM stop the service (from a thread of their own: see umi_core.signals)."""
+    def _stop(signum: int) -> None:
         service.log.info("received %s, stopping", signal.Signals(signum).name)
         service.stop()
 
-    signal.signal(signal.SIGINT, _handler)
-    signal.signal(signal.SIGTERM, _handler)
+    return StopSignals(_stop)

@@ -21,6 +21,7 @@ from umi_core import record as rec
 from umi_core import streams
 from umi_core.cli import app
 from umi_core.cli.common import ComposeOpt, ConnectOpt, console, err_console, fail, open_bus
+from umi_core.signals import StopSignals
 
 KeysOpt = Annotated[
     list[str] | None,
@@ -53,17 +54,13 @@ def _stop_on_signals() -> Iterator[threading.Event]:
     """Ctrl-C and SIGTERM set an event instead of raising in the middle of writing; a second Ctrl-C aborts."""
     stop = threading.Event()
 
-    def handler(signum, _frame):
+    def second_interrupt(signum: int) -> None:  # in the handler: is_set() reads a flag, it takes no lock
         if stop.is_set() and signum == signal.SIGINT:
             raise KeyboardInterrupt
-        stop.set()
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    # stop.set() runs on a thread of its own, not in the handler: see umi_core.signals.
+    with StopSignals(lambda _signum: stop.set(), in_handler=second_interrupt):
         yield stop
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 def _live(render: Callable[[], Text]):
