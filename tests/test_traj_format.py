@@ -313,6 +313,14 @@ def test_pack_torch_layout_and_lookup():
     np.testing.assert_allclose(np.abs(np.sum(quat.numpy() * ref.quat_wxyz, axis=-1)), 1.0, atol=1e-5)
     np.testing.assert_allclose(width.numpy(), ref.gripper_width_m, atol=1e-6)
     np.testing.assert_allclose(pos[3].numpy(), np.repeat(ts[2].pos_m[-1:], 4, axis=0), atol=1e-7)
+    # The same times as grid indices (what the training env asks for): the same samples, without interpolating;
+    # before the start and past the end they clamp as lookup does.
+    pos_i, quat_i, width_i = packed.lookup_index(env_traj, (times * 200.0).round().long())
+    for a, b in ((pos_i, pos), (quat_i, quat), (width_i, width)):  # lookup's a is 0 to float rounding
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-6)
+    first_last, _, _ = packed.lookup_index(torch.tensor([1, 1]), torch.tensor([-12, 10**6]))
+    expected = torch.stack((packed.pos_m[1, 0], packed.pos_m[1, packed.lengths[1] - 1]))
+    assert torch.equal(first_last, expected)
     # Between grid samples: interpolated like TrajectorySet.sample; one time per env also works.
     pos1, _, _ = packed.lookup(torch.tensor([0, 1]), torch.tensor([1.0025, 0.3337]))
     ref1 = ts.sample([0, 1], [1.0025, 0.3337])

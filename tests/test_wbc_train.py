@@ -43,6 +43,9 @@ def test_env_observations_and_timing(env):
     targets = env._targets_in_task(t)
     pos, _, _ = env.traj.lookup(env.traj_id, t)
     assert targets[..., :3, 3] == pytest.approx(pos, abs=1e-6)  # no transport yet: task frame = trajectory frame
+    # The env itself looks its targets up by grid index (20 ms policy steps, 5 ms preview steps, 200 Hz grid).
+    assert env._grid_step == 4 and env._preview_offsets[1].tolist() == [-12, -8, -4, 0, 4, 8, 12, 200]
+    assert env._targets_ahead(env._preview_offsets) == pytest.approx(targets, abs=1e-6)
     for _ in range(3):
         obs, reward, dones, extras = env.step(torch.zeros(2, 18))
     assert torch.isfinite(obs["actor"]).all() and (reward >= 0).all()
@@ -160,6 +163,22 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert bad.returncode != 0 and "controller.json" in bad.stderr
 
 
+def test_an_env_step_never_waits_for_the_device(toss_file):
+    """Reading a device value on the host (a 0-d tensor as an index, int(), .item()) or making a tensor from host
+    data (torch.tensor, as_tensor) in a step would make the CPU wait for the GPU, which then idles while the CPU
+    queues the rest of the step. Pushes, transports and resets run as masks in every step: all paths are seen."""
+    from umi_traj.trajset import TrajectorySet
+    from umi_wbc.train.bench import count_ops
+
+    env = WbcEnv(env_config(num_envs=3, seed=2), TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+    gen = torch.Generator().manual_seed(0)
+    counted = count_ops(env, [torch.randn(3, 18, generator=gen) for _ in range(3)])
+    assert counted["device_waits"] == []
+    assert counted["ops_per_step"] >= sum(counted[f"ops{name}"] for name in ("_apply_action", "_after_physics",
+                                                                              "_after_step1")) > 0
+    env.step(torch.zeros(3, 18))  # the counting wrappers are gone again: the env steps as before
+
+
 def test_transport_moves_the_task_frame_about_the_base(toss_file):
     from umi_traj.trajset import TrajectorySet
 
@@ -172,10 +191,10 @@ def test_transport_moves_the_task_frame_about_the_base(toss_file):
     env = WbcEnv(cfg, TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
     t = env._episode_time_s().unsqueeze(-1) + 0.5
     before = env._targets_in_task(t)[:, 0, :3, 3]
-    env._perturb(t.squeeze(-1))  # what step() does after the physics; episode_length_buf is 0: nothing yet
+    env._perturb()  # what step() does after the physics; episode_length_buf is 0: nothing yet
     assert env._targets_in_task(t)[:, 0, :3, 3] == pytest.approx(before)
     env.episode_length_buf += 1
-    env._perturb(t.squeeze(-1))
+    env._perturb()
     after = env._targets_in_task(t)[:, 0, :3, 3]
     base = env.qpos[:, 0:3]
     # Horizontal distance and height relative to the base are kept; the bearing changes (the task frame turned).

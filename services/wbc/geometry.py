@@ -71,9 +71,15 @@ def rotation_angle(rot_a: torch.Tensor, rot_b: torch.Tensor) -> torch.Tensor:
     return torch.acos(torch.clamp((trace - 1) * 0.5, -1.0, 1.0))
 
 
+_BOTTOM: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
+
+
 def se3(rot: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-    out = torch.zeros(*pos.shape[:-1], 4, 4, dtype=pos.dtype, device=pos.device)
-    out[..., :3, :3] = rot
-    out[..., :3, 3] = pos
-    out[..., 3, 3] = 1.0
-    return out
+    """(..., 3, 3) + (..., 3) -> (..., 4, 4). Two concatenations of device tensors: writing the 1.0 into a zeros
+    tensor instead took more kernels, and the bottom row is cached per device (no host-to-device copy per call)."""
+    key = (pos.device, pos.dtype)
+    bottom = _BOTTOM.get(key)
+    if bottom is None:
+        bottom = _BOTTOM[key] = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=pos.dtype, device=pos.device)
+    top = torch.cat((rot, pos.unsqueeze(-1)), dim=-1)
+    return torch.cat((top, bottom.expand(*top.shape[:-2], 1, 4)), dim=-2)

@@ -107,12 +107,10 @@ def rot6d(rot: torch.Tensor) -> torch.Tensor:
 
 
 def invert_se3(t: torch.Tensor) -> torch.Tensor:
+    """The inverse of rigid transforms (..., 4, 4); it keeps their bottom row (0, 0, 0, 1), so no constant is
+    written (fewer kernels in the training env, and nothing made from host data)."""
     rot_t = t[..., :3, :3].transpose(-1, -2)
-    out = torch.zeros_like(t)
-    out[..., :3, :3] = rot_t
-    out[..., :3, 3] = -(rot_t @ t[..., :3, 3:4]).squeeze(-1)
-    out[..., 3, 3] = 1.0
-    return out
+    return torch.cat((torch.cat((rot_t, -(rot_t @ t[..., :3, 3:4])), dim=-1), t[..., 3:, :]), dim=-2)
 
 
 def projected_gravity(base_quat_wxyz: torch.Tensor) -> torch.Tensor:

@@ -72,6 +72,19 @@ class PackedTrajectories:
         width = (1.0 - a1) * self.gripper_width_m[idx, i0] + a1 * self.gripper_width_m[idx, i1]
         return pos, quat, width
 
+    def lookup_index(self, traj_index: torch.Tensor, grid_index: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The grid samples ``grid_index`` (E,) or (E, P) (time = index / rate_hz, clamped to each trajectory's
+        samples) of trajectories ``traj_index`` (E,): ``lookup`` at times on the grid, without interpolating
+        (a few kernels where ``lookup`` launches dozens: the training env asks for grid times only)."""
+        import torch
+
+        idx = traj_index
+        if grid_index.dim() == idx.dim() + 1:
+            idx = idx.unsqueeze(-1).expand_as(grid_index)
+        i = torch.minimum(grid_index.clamp_min(0), self.lengths[idx] - 1)
+        return self.pos_m[idx, i], self.quat_wxyz[idx, i], self.gripper_width_m[idx, i]
+
 
 def _slerp(q0: torch.Tensor, q1: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
     import torch

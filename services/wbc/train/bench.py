@@ -95,7 +95,63 @@ def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True, profile
         out["env_over_bare"] = out["env_physics_steps_per_s"] / out["bare_physics_steps_per_s"]
     if profile_steps:
         out["profile"] = _profile(env, gen, profile_steps, device)
+    counted = count_ops(env, [torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5
+                              for _ in range(5)])
+    waits = counted.pop("device_waits")
+    out.update(counted, device_waits_per_step=len(waits) / 5)
     return out
+
+
+# The torch phases of WbcEnv.step, around its two Warp graphs (physics; step1).
+TORCH_PHASES = ("_apply_action", "_after_physics", "_after_step1")
+# Ops that make the host wait for the device: reading a value (a 0-d tensor as an index, int(), .item()) and
+# making a tensor from host data (torch.tensor, as_tensor: a host-to-device copy). lift_fresh also marks a Python
+# number written into a tensor (t[i] = 1.0), which on a GPU is a fill, not a wait; the step writes none, so
+# every lift_fresh counted here is worth a look.
+WAITING_OPS = ("aten._local_scalar_dense", "aten.lift_fresh")
+
+
+def count_ops(env: WbcEnv, actions: list[torch.Tensor]) -> dict:
+    """The aten ops that env.step dispatches, per step on average and per torch phase, and every op that waits for
+    the device (their names; none is the goal). A GPU step is bound by its kernel launches, and each wait stops
+    the host from queueing work while the device runs: both are counted on any device, a CPU included."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    class _Count(TorchDispatchMode):
+        def __init__(self) -> None:
+            super().__init__()
+            self.total, self.waits = 0, []
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            self.total += 1
+            if func.overloadpacket._qualified_op_name.replace("::", ".") in WAITING_OPS:
+                self.waits.append(str(func))
+            return func(*args, **(kwargs or {}))
+
+    phases = dict.fromkeys(TORCH_PHASES, 0)
+
+    def counted(name):
+        method = getattr(env, name)
+
+        def run(*args, **kwargs):
+            before = mode.total
+            out = method(*args, **kwargs)
+            phases[name] += mode.total - before
+            return out
+        return run
+
+    for name in TORCH_PHASES:
+        setattr(env, name, counted(name))  # instance attributes shadow the methods until deleted below
+    try:
+        with _Count() as mode:
+            for a in actions:
+                env.step(a)
+    finally:
+        for name in TORCH_PHASES:
+            delattr(env, name)
+    n = len(actions)
+    return {"ops_per_step": mode.total / n, **{f"ops{name}": v / n for name, v in phases.items()},
+            "device_waits": mode.waits}
 
 
 def _profile(env: WbcEnv, gen: torch.Generator, steps: int, device: str) -> list[dict]:

@@ -161,7 +161,23 @@ class WbcEnv(VecEnv):
                                            cfg.rewards["body_ee_alignment"].params["joints"]], device=self.device)
         self.dr_bodies = torch.tensor([mjm.body(b).id for b in cfg.randomisation.mass_bodies], device=self.device)
         self.dr_geoms = torch.tensor(np.append(m.foot_geom_ids, m.floor_geom_id), device=self.device)
+        self._first_dr_geom = int(m.foot_geom_ids[0])  # a host int: indexing with a device scalar syncs
+        dr = cfg.randomisation
+        # Made once: a tensor made from host data in a step is a host-to-device copy, which waits for the device.
+        self._transport_pos_std_m = torch.tensor(dr.transport_pos_std_m, **f32)
+        self._transport_euler_std_rad = torch.tensor(dr.transport_euler_std_rad, **f32)
         self.target_times = torch.tensor(cfg.target_times_s, **f32)
+        # The env asks for targets at its episode time plus fixed offsets (now; the preview). Where the policy step
+        # and the offsets are whole steps of the trajectories' grid (20 ms and 5 ms at 200 Hz, the defaults), it
+        # looks them up by integer grid index: the samples that interpolating at those times gives (to float
+        # rounding), in a few kernels instead of ~90 ops per lookup (a GPU step is bound by its kernel launches).
+        steps = [self.dt * trajectories.rate_hz, *(t * trajectories.rate_hz for t in cfg.target_times_s)]
+        on_grid = all(abs(v - round(v)) < 1e-6 for v in steps)
+        self._grid_step = round(steps[0]) if on_grid else None
+        long = {"dtype": torch.long, "device": self.device}
+        self._now_offsets = (torch.zeros(1, **f32), torch.zeros(1, **long) if on_grid else None)
+        self._preview_offsets = (self.target_times,
+                                 torch.tensor([round(v) for v in steps[1:]], **long) if on_grid else None)
 
         # --- per-env task state -------------------------------------------------------------------------
         self.traj_id = torch.zeros(n, dtype=torch.long, device=self.device)
@@ -224,6 +240,20 @@ class WbcEnv(VecEnv):
     def _targets_in_task(self, times_s: torch.Tensor) -> torch.Tensor:
         """(N, M) absolute episode times -> (N, M, 4, 4) TCP targets in the task (world) frame."""
         pos, quat, _ = self.traj.lookup(self.traj_id, times_s)
+        return self._in_task(pos, quat)
+
+    def _targets_ahead(self, offsets: tuple[torch.Tensor, torch.Tensor | None]) -> torch.Tensor:
+        """(N, M, 4, 4) TCP targets in the task frame at the episode's time plus ``offsets`` (seconds (M,); whole
+        grid steps (M,), or None where they are not on the trajectories' grid)."""
+        offsets_s, offsets_i = offsets
+        if offsets_i is None:
+            return self._targets_in_task(self._episode_time_s().unsqueeze(-1) + offsets_s)
+        index = self.episode_length_buf.unsqueeze(-1) * self._grid_step + offsets_i
+        pos, quat, _ = self.traj.lookup_index(self.traj_id, index)
+        return self._in_task(pos, quat)
+
+    def _in_task(self, pos: torch.Tensor, quat: torch.Tensor) -> torch.Tensor:
+        """Trajectory poses (N, M, 3) + (N, M, 4) -> (N, M, 4, 4) in the task frame (transports move it)."""
         return self.task_offset.unsqueeze(1) @ se3(quat_to_mat(quat), pos)
 
     def _episode_time_s(self) -> torch.Tensor:
@@ -238,14 +268,15 @@ class WbcEnv(VecEnv):
         base_quat = self.qpos[:, 3:7]
         base = se3(quat_to_mat(base_quat), self.qpos[:, 0:3])
         tcp_delayed = se3(self.tcp_rot_hist[delayed, self._env_ids], self.tcp_pos_hist[delayed, self._env_ids])
-        targets = self._targets_in_task(self._episode_time_s().unsqueeze(-1) + self.target_times)
+        targets = self._targets_ahead(self._preview_offsets)
         args = (self.layout, self.qpos[:, 7:], self.qvel[:, 6:], base_quat, self.qvel[:, 3:6], tcp_delayed, base,
                 targets, self.action, self.default_q)
         clean = build_actor_obs(*args)
         actor = add_noise(self.layout, clean, self._gen, self._noise_amp)
         rot = quat_to_mat(base_quat)
         lin_vel_body = (rot.transpose(-1, -2) @ self.qvel[:, 0:3].unsqueeze(-1)).squeeze(-1)
-        privileged = torch.cat((lin_vel_body, self.kp_ratio, self.kd_ratio, self.geom_friction[:, self.dr_geoms[0], :1],
+        privileged = torch.cat((lin_vel_body, self.kp_ratio, self.kd_ratio,
+                                self.geom_friction[:, self._first_dr_geom, :1],
                                 self.body_mass[:, self.dr_bodies] - self._nominal["body_mass"][:, self.dr_bodies],
                                 (self.body_ipos[:, self.dr_bodies] - self._nominal["body_ipos"][:, self.dr_bodies])
                                 .reshape(self.num_envs, -1),
@@ -281,8 +312,7 @@ class WbcEnv(VecEnv):
         self.episode_length_buf += 1
 
         # --- rewards on the state the action led to --------------------------------------------------------
-        t_now = self._episode_time_s()
-        target = self._targets_in_task(t_now.unsqueeze(-1))[:, 0]
+        target = self._targets_ahead(self._now_offsets)[:, 0]
         tcp_pos, tcp_rot = self.tcp_pos_hist[-1], self.tcp_rot_hist[-1]
         pos_err = (tcp_pos - target[:, :3, 3]).norm(dim=-1)
         orn_err = rotation_angle(tcp_rot, target[:, :3, :3])
@@ -295,8 +325,9 @@ class WbcEnv(VecEnv):
             hip_xy_m=self.xpos[:, self.thigh_bodies, :2], contact_force_n=contact_force, policy_dt_s=self.dt,
         )
         cur = cfg.curriculum
-        sigma_pos = self._sigmas[0][self._sigma_level[0]]
-        sigma_orn = self._sigmas[1][self._sigma_level[1]]
+        # torch.take, not sigmas[level]: indexing with a 0-d tensor reads its value on the host (a GPU sync).
+        sigma_pos = torch.take(self._sigmas[0], self._sigma_level[0])
+        sigma_orn = torch.take(self._sigmas[1], self._sigma_level[1])
         values = {
             "pose_reaching": terms.pose_reaching(state, sigma_pos, sigma_orn),
             "joint_limit": terms.joint_limit(state, self.q_lo, self.q_hi, **cfg.rewards["joint_limit"].params),
@@ -337,7 +368,7 @@ class WbcEnv(VecEnv):
         # --- perturbations (pushes, transports) and resets -----------------------------------------------
         # Masks, not index lists, and no Python branch on a device value: nothing here waits for the GPU, so
         # the CPU queues this step's work while the physics graph still runs.
-        self._perturb(t_now)
+        self._perturb()
         self._step_curriculum(dones.any())
         self._reset(dones)
         return reward, dones, time_out, log
@@ -350,8 +381,8 @@ class WbcEnv(VecEnv):
     def _uniform(self, shape, lo, hi) -> torch.Tensor:
         return torch.rand(shape, generator=self._gen, device=self.device) * (hi - lo) + lo
 
-    def _normal(self, shape, std) -> torch.Tensor:
-        return torch.randn(shape, generator=self._gen, device=self.device) * torch.as_tensor(std, device=self.device)
+    def _normal(self, shape, std: torch.Tensor) -> torch.Tensor:
+        return torch.randn(shape, generator=self._gen, device=self.device) * std
 
     def reset_all(self) -> None:
         every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
@@ -413,7 +444,7 @@ class WbcEnv(VecEnv):
         self.kp.copy_(self.kp_nominal * self.kp_ratio)
         self.kd.copy_(self.kd_nominal * self.kd_ratio)
 
-    def _perturb(self, t_now: torch.Tensor) -> None:
+    def _perturb(self) -> None:
         """Pushes and transports of the envs due (masks; every env draws, the due ones use the draw)."""
         dr = self.cfg.randomisation
         if not dr.enabled:
@@ -430,8 +461,8 @@ class WbcEnv(VecEnv):
             due = self._due(dr.transport_every_s).view(-1, 1, 1)
             # The robot appears moved by a random rigid motion about its base (an odometry jump): the targets
             # move by the inverse, so the task frame jumps while the physics goes on untouched.
-            d_pos = self._normal((n, 3), dr.transport_pos_std_m)
-            e = self._normal((n, 3), dr.transport_euler_std_rad)
+            d_pos = self._normal((n, 3), self._transport_pos_std_m)
+            e = self._normal((n, 3), self._transport_euler_std_rad)
             rot = quat_to_mat(quat_from_euler_xyz(e[:, 0], e[:, 1], e[:, 2]))
             base = self.qpos[:, 0:3]
             move = se3(rot, base + d_pos - (rot @ base.unsqueeze(-1)).squeeze(-1))
@@ -474,7 +505,7 @@ class WbcEnv(VecEnv):
         for axis in (0, 1):
             level, top = self._sigma_level[axis], len(self._sigmas[axis]) - 1
             nxt = (level + 1).clamp(max=top)
-            up = any_reset & (level < top) & (self.err_ema[axis] < self._thresholds[axis][nxt])
+            up = any_reset & (level < top) & (self.err_ema[axis] < torch.take(self._thresholds[axis], nxt))
             levels.append(torch.where(up, nxt, level))
         self._sigma_level.copy_(torch.stack(levels))
 
