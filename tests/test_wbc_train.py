@@ -179,6 +179,29 @@ def test_an_env_step_never_waits_for_the_device(toss_file):
     env.step(torch.zeros(3, 18))  # the counting wrappers are gone again: the env steps as before
 
 
+def test_the_op_counter_sees_each_kind_of_host_wait():
+    from umi_wbc.train.bench import count_ops
+
+    class Steps:  # the three torch phases of an env step, each with one kind of wait beside a plain op
+        x, level, mask = torch.arange(6.0).reshape(2, 3), torch.tensor(1), torch.tensor([True, False, True])
+
+        def _apply_action(self, a):
+            return (self.x * a)[:, self.level]  # a 0-d tensor as an index: read on the host
+
+        def _after_physics(self):
+            return self.x + torch.tensor([1.0, 2.0, 3.0])  # a tensor from host data
+
+        def _after_step1(self):
+            return self.x[:, self.mask].sum()  # a boolean index
+
+        def step(self, a):
+            self._apply_action(a), self._after_physics(), self._after_step1()
+
+    counted = count_ops(Steps(), [torch.tensor(2.0)])
+    assert len(counted["device_waits"]) == 3, counted["device_waits"]
+    assert counted["ops_apply_action"] >= 2 and counted["ops_after_physics"] >= 2 and counted["ops_after_step1"] >= 2
+
+
 def test_transport_moves_the_task_frame_about_the_base(toss_file):
     from umi_traj.trajset import TrajectorySet
 

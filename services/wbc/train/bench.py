@@ -104,11 +104,22 @@ def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True, profile
 
 # The torch phases of WbcEnv.step, around its two Warp graphs (physics; step1).
 TORCH_PHASES = ("_apply_action", "_after_physics", "_after_step1")
-# Ops that make the host wait for the device: reading a value (a 0-d tensor as an index, int(), .item()) and
-# making a tensor from host data (torch.tensor, as_tensor: a host-to-device copy). lift_fresh also marks a Python
-# number written into a tensor (t[i] = 1.0), which on a GPU is a fill, not a wait; the step writes none, so
-# every lift_fresh counted here is worth a look.
-WAITING_OPS = ("aten._local_scalar_dense", "aten.lift_fresh")
+# Ops that make the host wait for the device: reading a value (a 0-d tensor as an index, int(), .item()), making
+# a tensor from host data (torch.tensor, as_tensor: a host-to-device copy), and ops whose output size depends on
+# the data (nonzero, masked_select; indexing with a boolean mask, below). lift_fresh also marks a Python number
+# written into a tensor (t[i] = 1.0), which on a GPU is a fill, not a wait; the step writes none, so every
+# lift_fresh counted here is worth a look.
+WAITING_OPS = ("aten._local_scalar_dense", "aten.lift_fresh", "aten.nonzero", "aten.masked_select")
+_INDEX_OPS = ("aten.index", "aten.index_put", "aten.index_put_")
+
+
+def _waits(name: str, args: tuple) -> bool:
+    if name in WAITING_OPS:
+        return True
+    if name in _INDEX_OPS:  # a boolean mask as an index: the device counts its True entries for the host
+        return any(isinstance(i, torch.Tensor) and i.dtype == torch.bool
+                   for a in args if isinstance(a, list | tuple) for i in a)
+    return False
 
 
 def count_ops(env: WbcEnv, actions: list[torch.Tensor]) -> dict:
@@ -124,7 +135,7 @@ def count_ops(env: WbcEnv, actions: list[torch.Tensor]) -> dict:
 
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):
             self.total += 1
-            if func.overloadpacket._qualified_op_name.replace("::", ".") in WAITING_OPS:
+            if _waits(func.overloadpacket._qualified_op_name.replace("::", "."), args):
                 self.waits.append(str(func))
             return func(*args, **(kwargs or {}))
 

@@ -348,7 +348,8 @@ class WbcEnv(VecEnv):
         reward = torch.clamp(weighted.sum(0), min=0.0)
 
         # --- terminations ----------------------------------------------------------------------------------
-        terminal = (contact_force[:, self.termination_mask] > cfg.termination_force_n).any(-1)
+        # The mask ANDed, not used as an index: a boolean index makes the device count its entries for the host.
+        terminal = ((contact_force > cfg.termination_force_n) & self.termination_mask).any(-1)
         # Per-env results of this step, for evaluation (umi wbc eval).
         self.step_pos_err_m, self.step_orn_err_rad, self.step_contact_force_n = pos_err, orn_err, contact_force
         self.step_target_pos_m, self.step_tcp_pos_m = target[:, :3, 3], tcp_pos  # task frame

@@ -69,10 +69,10 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             band_err.index_add_(0, band, torch.where(alive, env.step_pos_err_m, 0.0))
             band_steps.index_add_(0, band, alive.float())
         prev_target = target
-        terminal = (env.step_contact_force_n[:, counted] > cfg.termination_force_n).any(-1)
-        last = k == env.max_episode_length - 1
-        # An env that is done before the last step (terminal contact, or a NaN reset) did not survive.
-        alive &= ~terminal & ~(dones & torch.tensor(not last, device=env.device))
+        # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
+        alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
+        if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
+            alive &= ~dones
         if progress is not None:
             progress(k + 1, env.max_episode_length)
     n = steps.sum().clamp(min=1)
