@@ -3,7 +3,8 @@
 bare: the simulator's MuJoCo Warp backend stepping (PD kernel + physics); env: WbcEnv.step with random actions
 (physics substeps, observations with noise, rewards, terminations, resets, perturbations); physics only: the env's
 own physics graph on the worlds the env left. Physics steps per second of each, and the ratios (the issue's
-target: env >= 50 % of bare).
+target: env >= 50 % of bare); then the aten ops of a step (per torch phase) and the host waits among them
+(count_ops; none is the goal).
 
     python -m umi_wbc.train.bench --envs 4096 --device cuda:0
 """
