@@ -15,7 +15,7 @@ from helpers import REPO_ROOT, TESTS_DIR, child_env, free_port, wait_for
 
 from umi_core import msgs
 from umi_core.bus import Bus, zenoh_config
-from umi_core.service import RateLoop
+from umi_core.service import GcWatch, RateLoop
 from umi_core.signals import StopSignals
 
 COMPOSE = """
@@ -82,6 +82,7 @@ def test_service_announces_itself_reports_status_and_stops_cleanly(tmp_path):
     assert 60.0 < last_running.loop_rate_hz < 110.0  # coarse: the machine may be busy
     assert last_running.overruns >= 1  # a 50 ms sleep every 50 steps overruns a 10 ms period
     assert last_running.metrics["steps"] > 50
+    assert last_running.metrics["gc_collections"] >= 0 and last_running.metrics["gc_pause_max_ms"] >= 0.0
     assert last_running.period_jitter_p99_ms >= last_running.period_jitter_p50_ms >= 0.0
     assert "SampleKind.PUT:umi/s1/svc/pinger" in alive
     assert statuses[-1].state == msgs.ServiceStatus.STATE_STOPPING
@@ -219,3 +220,19 @@ def test_a_signal_stops_even_while_the_main_thread_holds_the_lock_that_stopping_
         assert wait_for(lambda: got, 5.0, what="the callback") == [signal.SIGUSR1]
     assert signal.getsignal(signal.SIGUSR1) is previous
     assert signal.set_wakeup_fd(-1) == -1  # closed: the process's wakeup fd is unset again
+
+
+def test_gc_watch_counts_collections_and_their_longest_pause_until_closed():
+    import gc
+
+    watch = GcWatch()
+    garbage = [[] for _ in range(1000)]
+    for a, b in zip(garbage, garbage[1:], strict=False):
+        a.append(b), b.append(a)  # cycles: only the cyclic collector frees them
+    del garbage, a, b
+    gc.collect()
+    assert watch.collections >= 1 and watch.max_pause_s > 0.0
+    watch.close()
+    seen = watch.collections
+    gc.collect()
+    assert watch.collections == seen

@@ -160,6 +160,9 @@ def run_wbc_stack_bench(seconds: float = 10.0, compose: str | Path = SIM_COMPOSE
                 for part in ("state_delivery", "wake", "to_send"):
                     for q in ("p50", "p99"):
                         out[name][f"{part}_{q}_us"] = ep["wbc"].get(f"{part}_{q}_us", float("nan"))
+                # Python's garbage collector in the WBC since its setup: a collection pauses the control loop.
+                for key in ("gc_collections", "gc_pause_max_ms"):
+                    out[name][f"wbc_{key}"] = ep["wbc"].get(key, float("nan"))
                 out[name]["sched_problems"] = [e for e in ep["events"] if "not applied" in e]
         finally:
             if saved is None:

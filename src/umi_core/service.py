@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import gc
 import logging
 import os
 import signal
@@ -198,6 +199,7 @@ class Service:
         self.trigger: threading.Event | None = None
         self.prepare_lead_s = 0.0  # > 0 (set in setup(), with a trigger): prepare_step() runs that long before it
         self.setup_done = False  # set when setup() has returned; the status reporter asks for metrics() only then
+        self.gc_watch: GcWatch | None = None  # from setup()'s end: the collections in the running service
 
     # --- hooks -------------------------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -236,6 +238,7 @@ class Service:
         try:
             self.setup()  # inside the try: a setup() that fails half-way still gets its teardown()
             self.setup_done = True
+            self.gc_watch = GcWatch()
             self.state = State.STATE_RUNNING
             if self.cfg.rate_hz:
                 self.loop = (RateLoop(self.cfg.rate_hz) if self.trigger is None
@@ -251,6 +254,31 @@ class Service:
         finally:
             self.state = State.STATE_STOPPING
             self.teardown()
+            if self.gc_watch is not None:
+                self.gc_watch.close()
+
+
+class GcWatch:
+    """Python's cyclic garbage collector from now on: collections, and the longest pause. A collection stops every
+    Python thread of the process, a control loop's too; the status carries both (`gc_collections`,
+    `gc_pause_max_ms` in its metrics), so a latency tail can be told apart from one."""
+
+    def __init__(self) -> None:
+        self.collections = 0
+        self.max_pause_s = 0.0
+        self._start = 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, _info: dict) -> None:
+        if phase == "start":
+            self._start = time.perf_counter()
+        else:
+            self.collections += 1
+            self.max_pause_s = max(self.max_pause_s, time.perf_counter() - self._start)
+
+    def close(self) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
 
 
 EVENT_STATUS_MIN_PERIOD_S = 0.05
@@ -297,6 +325,9 @@ class StatusReporter:
             # metrics() reads what setup() makes: asked only once setup() has completed.
             for k, v in (svc.metrics() if svc.setup_done else {}).items():
                 status.metrics[k] = float(v)
+            if svc.gc_watch is not None:
+                status.metrics["gc_collections"] = float(svc.gc_watch.collections)
+                status.metrics["gc_pause_max_ms"] = svc.gc_watch.max_pause_s * 1e3
         except Exception as exc:  # a broken metrics() must not take the status down
             svc.event(f"metrics() failed: {exc}")
         return status
