@@ -148,7 +148,10 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     meta["training"] = {"episodes": n_episodes, "val_episodes": val_ids, "step": start, "steps": steps,
                         "wall_s": float(prior.cfg["training"].get("wall_s", 0.0)) if prior is not None else 0.0}
     metrics = (out_dir / "metrics.jsonl").open("a" if prior is not None else "w")
-    t0, step, losses = time.perf_counter(), start, []
+    t0, step = time.perf_counter(), start
+    # The training loss is summed where it is computed and read at each log line only: a read per step would make
+    # the host wait for the device every step, and the device then idles while the host queues the next one.
+    loss_sum, n_losses = torch.zeros((), device=device), 0
     wall0 = meta["training"]["wall_s"]  # earlier chunks' training time: wall_s counts the whole run
 
     def checkpoint() -> Path:  # after an evaluation: ema_policy holds the EMA weights
@@ -178,8 +181,10 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     stop, final_val, final_errors = False, None, {}
     while not stop:
         for obs, action in loader:
-            obs = {k: v.to(device) for k, v in obs.items()}
-            loss = policy.compute_loss(obs, action.to(device))
+            # Pinned batches on a GPU (pin_memory above): the copies need not wait (the allocator keeps the
+            # pinned memory until they are done).
+            obs = {k: v.to(device, non_blocking=True) for k, v in obs.items()}
+            loss = policy.compute_loss(obs, action.to(device, non_blocking=True))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             scale = _cosine(step, steps, min(warmup_steps, max(1, steps // 10)))
@@ -187,13 +192,15 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
                 g["lr"] = base * scale
             opt.step()
             ema.step(ema_parameters(policy))
-            losses.append(float(loss.detach()))
+            loss_sum += loss.detach()
+            n_losses += 1
             step += 1
             stop = step >= steps or (max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s)
             if step % log_every == 0 or stop:  # the last step is always logged and evaluated
                 row = {"step": step, "wall_s": round(wall0 + time.perf_counter() - t0, 2),
-                       "train_loss": sum(losses) / len(losses), "lr": opt.param_groups[0]["lr"]}
-                losses = []
+                       "train_loss": float(loss_sum) / n_losses, "lr": opt.param_groups[0]["lr"]}
+                loss_sum.zero_()
+                n_losses = 0
                 if step % eval_every == 0 or stop:
                     ema.copy_to(ema_parameters(ema_policy))  # once, for the action errors and the checkpoint
                     row["val_loss"] = final_val = validate()
