@@ -281,7 +281,7 @@ def test_the_graphed_physics_equals_launching_each_kernel(toss_file):
                 env._reset(torch.tensor([True, False]))
             obs, _, _, _ = env.step(torch.rand(2, 18, generator=gen) - 0.5)
             out.append(obs["actor"].clone())
-        assert (env._graph is not None) == graphs and (env._fwd_graph is not None) == graphs
+        assert (env._physics_graph.graph is not None) == graphs and (env._step1_graph.graph is not None) == graphs
         return out
 
     with wp.ScopedDevice("cpu"):

@@ -21,18 +21,26 @@ def _quat_to_mat_basis() -> torch.Tensor:
 
 
 _BASIS64 = _quat_to_mat_basis()
-_BASIS: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
+_SE3_BOTTOM64 = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=torch.float64)
+_ON_DEVICE: dict[tuple[int, torch.device, torch.dtype], torch.Tensor] = {}
+
+
+def _on_device(constant64: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """A module constant on ``like``'s device and dtype, made once per device: no host-to-device copy per call
+    (in a training step such a copy would also wait for the GPU)."""
+    key = (id(constant64), like.device, like.dtype)
+    out = _ON_DEVICE.get(key)
+    if out is None:
+        out = _ON_DEVICE[key] = constant64.to(device=like.device, dtype=like.dtype)
+    return out
 
 
 def quat_to_mat(q: torch.Tensor) -> torch.Tensor:
     """Rotation matrices of quaternions (..., 4) -> (..., 3, 3), normalised first.
 
     One outer product and one matrix product (a handful of kernels on a GPU, where the entry-by-entry formula
-    launched about thirty); the basis is cached per device, so no host-to-device copy per call."""
-    key = (q.device, q.dtype)
-    basis = _BASIS.get(key)
-    if basis is None:
-        basis = _BASIS[key] = _BASIS64.to(device=q.device, dtype=q.dtype)
+    launched about thirty); the basis is made once per device."""
+    basis = _on_device(_BASIS64, q)
     outer = (q.unsqueeze(-1) * q.unsqueeze(-2)).reshape(*q.shape[:-1], 16)
     rot = (outer @ basis) / (q * q).sum(-1, keepdim=True)
     return rot.reshape(*q.shape[:-1], 3, 3)
@@ -71,15 +79,9 @@ def rotation_angle(rot_a: torch.Tensor, rot_b: torch.Tensor) -> torch.Tensor:
     return torch.acos(torch.clamp((trace - 1) * 0.5, -1.0, 1.0))
 
 
-_BOTTOM: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
-
-
 def se3(rot: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) + (..., 3) -> (..., 4, 4). Two concatenations of device tensors: writing the 1.0 into a zeros
-    tensor instead took more kernels, and the bottom row is cached per device (no host-to-device copy per call)."""
-    key = (pos.device, pos.dtype)
-    bottom = _BOTTOM.get(key)
-    if bottom is None:
-        bottom = _BOTTOM[key] = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=pos.dtype, device=pos.device)
+    tensor instead took more kernels; the bottom row is made once per device."""
+    bottom = _on_device(_SE3_BOTTOM64, pos)
     top = torch.cat((rot, pos.unsqueeze(-1)), dim=-1)
     return torch.cat((top, bottom.expand(*top.shape[:-2], 1, 4)), dim=-2)

@@ -72,7 +72,8 @@ def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True, profile
     for k in range(3):  # warm-up: kernels, the CUDA graph
         env.step(torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5)
         _sync(device)
-        _phase(f"env: warm-up step {k + 1} done" + (" (CUDA graph captured)" if env._graph is not None else ""))
+        captured = env._physics_graph.graph is not None
+        _phase(f"env: warm-up step {k + 1} done" + (" (physics graph captured)" if captured else ""))
     n_policy, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         env.step(torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5)

@@ -160,8 +160,9 @@ class WbcEnv(VecEnv):
         self.alignment_idx = torch.tensor([self.spec.joint_names.index(j) for j in
                                            cfg.rewards["body_ee_alignment"].params["joints"]], device=self.device)
         self.dr_bodies = torch.tensor([mjm.body(b).id for b in cfg.randomisation.mass_bodies], device=self.device)
-        self.dr_geoms = torch.tensor(np.append(m.foot_geom_ids, m.floor_geom_id), device=self.device)
-        self._first_dr_geom = int(m.foot_geom_ids[0])  # a host int: indexing with a device scalar syncs
+        dr_geoms = np.append(m.foot_geom_ids, m.floor_geom_id)
+        self.dr_geoms = torch.tensor(dr_geoms, device=self.device)
+        self._first_dr_geom = int(dr_geoms[0])  # a host int: indexing with a device scalar syncs
         dr = cfg.randomisation
         # Made once: a tensor made from host data in a step is a host-to-device copy, which waits for the device.
         self._transport_pos_std_m = torch.tensor(dr.transport_pos_std_m, **f32)
@@ -220,14 +221,6 @@ class WbcEnv(VecEnv):
         """Positions and velocities of a state written from torch (resets, pushes) for every world (step1 again
         on an untouched world recomputes the same values), as a graph: no Python launches."""
         self._step1_graph()
-
-    @property
-    def _graph(self):  # the physics graph once captured (None before): what the bench and the tests look at
-        return self._physics_graph.graph
-
-    @property
-    def _fwd_graph(self):
-        return self._step1_graph.graph
 
     def _record_reset_tcp(self, reset: torch.Tensor) -> None:
         """The TCP record of the envs in ``reset`` (a mask) starts at their new pose (after step1)."""
