@@ -4,14 +4,17 @@ thread's stack (faulthandler, on SIGABRT after --timeout-s).
     .venv/bin/python tools/stop_stress.py --runs 100 --parallel 3
 
 It runs the steps of tests/test_service.py's stop test (a 100 Hz service that overruns now and then, a peer
-subscribed to its status and state, a status query) outside pytest. It found the signal handler that waited
-for a lock its own thread held (umi_core.signals says how): about one hang in 240 runs before the fix.
+subscribed to its status and state, a status query) outside pytest. Its throw-away predecessor found the
+signal handler that waited for a lock its own thread held (umi_core.signals says how): one hang in ~240 runs
+before the fix. The race is rare: this script, 200 runs of the tree before the fix (PYTHONPATH to its
+umi_core, --parallel 2, this CPU VM), saw none, nor 200 runs after it.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import os
 import signal
 import subprocess
 import sys
@@ -46,7 +49,9 @@ def one_run(k: int, folder: Path, timeout_s: float) -> tuple[str, float | str]:
     compose = folder / f"{robot}.yaml"
     compose.write_text(COMPOSE.format(robot=robot, port=port))
     err = folder / f"{robot}.stderr.txt"
-    env = child_env(PYTHONPATH=str(TESTS_DIR), PYTHONFAULTHANDLER="1")
+    # tests/ for the service class; a PYTHONPATH given to this script first (e.g. another tree's umi_core).
+    env = child_env(PYTHONPATH=os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(TESTS_DIR)) if p),
+                    PYTHONFAULTHANDLER="1")
     with err.open("w") as err_file:
         proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(compose), "pinger"],
                                 stdout=subprocess.DEVNULL, stderr=err_file, env=env, cwd=REPO_ROOT)
