@@ -9,8 +9,8 @@ the TCP record of reset envs, observations). Warp cannot launch its graphs on a 
 so each torch phase becomes a torch CUDA graph of its own, replayed between the Warp launches on the one stream
 that torch and Warp share. The env updates its state in place (tests/test_wbc_train.py pins that), so the graphs
 read and write the env's own tensors; what a phase allocates (rewards, dones, observations, the log) lives in the
-graphs' pool and is overwritten by the next replay (rsl-rl copies them into its storage). The env's own
-torch.Generator is registered with each graph so that its draws advance on every replay.
+graphs' pool and is overwritten by the next replay, so the step returns copies (rsl-rl holds references across a
+step). The env's own torch.Generator is registered with each graph so that its draws advance on every replay.
 
 Checked first: two envs with one trajectory and no randomisation (so that a reset draws nothing that matters),
 reset alike, stepped with the same actions, eager and graphed: the largest differences of the clean
@@ -77,8 +77,14 @@ class GraphedStep:
         g_after.replay()
         env._step1()
         g_obs.replay()
+        # Copies out of the graphs' pool: the next replay overwrites it, and rsl-rl keeps references (PPO.act
+        # holds the observation it acted on until process_env_step stores it, after the next env.step; the
+        # logger keeps each step's log values until it writes a line). Timed with the rest: a real cost.
         reward, dones, time_out, log = self.out
-        return self.obs, reward, dones, {"time_outs": time_out, "log": log}
+        values = torch.stack(list(log.values()))
+        log_out = dict(zip(log, values.unbind(), strict=True))
+        obs = self.obs.clone()
+        return obs, reward.clone(), dones.clone(), {"time_outs": time_out.clone(), "log": log_out}
 
 
 def make_env(envs: int, randomise: bool):
