@@ -305,7 +305,11 @@ def test_the_step_updates_the_envs_state_in_place(toss_file):
         env.step(torch.full((2, 18), 0.5))
     env._reset(torch.tensor([True, False]))
     env.set_curriculum_state(env.curriculum_state())
+    env.episode_length_buf = torch.tensor([5, 7])  # what rsl-rl's runner does at the start of learn()
+    assert env.episode_length_buf.tolist() == [5, 7]
     env.step(torch.zeros(2, 18))
     after = storage()
     moved = {k for k in before if before[k] != after.get(k)}
     assert moved == {"step_pos_err_m", "step_orn_err_rad", "step_contact_force_n", "step_target_pos_m"}, moved
+    with pytest.raises(ValueError, match="step graphs are CUDA graphs"):
+        env.capture_step_graphs()

@@ -58,3 +58,10 @@ def test_a_malformed_pose_latency_range_is_refused(toss_file, tmp_path):
                     "--pose-latency-ms", bad, "--iterations", "1")
         assert r.returncode != 0 and "--pose-latency-ms" in r.stderr and "0 <= LO <= HI" in r.stderr, r.stderr
         assert not (tmp_path / "r").exists()
+
+
+def test_step_graphs_off_cuda_are_refused(toss_file, tmp_path):
+    r = umi_cli("wbc", "train", "--device", "cpu", "-t", str(toss_file), "-o", str(tmp_path / "r"),
+                "--step-graphs", "--iterations", "1")
+    assert r.returncode != 0 and "--step-graphs are CUDA graphs" in r.stderr, r.stderr
+    assert not (tmp_path / "r").exists()

@@ -1,23 +1,14 @@
-"""Issue 4's environment throughput on the GPU machine: the WBC env's torch phases as CUDA graphs around its two
-Warp graphs, checked against the plain step and timed beside it in alternating rounds.
+"""Issue 4's environment throughput on the GPU machine: WbcEnv's step graphs (`capture_step_graphs`: its torch
+phases as CUDA graphs around its two Warp graphs) checked against the plain step and timed beside it in
+alternating rounds.
 
     python tools/device/env_graph_probe.py --envs 4096 --seconds 5
-
-A step of services/wbc/train/env.py is five phases: _apply_action (torch), _physics (a Warp graph), _after_physics
-(torch: rewards, terminations, curriculum, perturbations, resets), _step1 (a Warp graph) and _after_step1 (torch:
-the TCP record of reset envs, observations). Warp cannot launch its graphs on a stream being captured (its docs),
-so each torch phase becomes a torch CUDA graph of its own, replayed between the Warp launches on the one stream
-that torch and Warp share. The env updates its state in place (tests/test_wbc_train.py pins that), so the graphs
-read and write the env's own tensors; what a phase allocates (rewards, dones, observations, the log) lives in the
-graphs' pool and is overwritten by the next replay, so the step returns copies (rsl-rl holds references across a
-step). The env's own torch.Generator is registered with each graph so that its draws advance on every replay.
 
 Checked first: two envs with one trajectory and no randomisation (so that a reset draws nothing that matters),
 reset alike, stepped with the same actions, eager and graphed: the largest differences of the clean
 observation and the reward until the first episode ends (two eager envs, one with another seed and four
 steps of history, agree after that reset to 4e-6 and 3e-8 over 50 steps on the CPU VM: the solver's warm start
-is not reset). Writes $OUT/env_graph_probe.json. Not product code:
-if the graphs work and pay, they move into WbcEnv.
+is not reset). Writes $OUT/env_graph_probe.json.
 """
 
 from __future__ import annotations
@@ -44,49 +35,6 @@ def stage(what: str) -> None:
             f.write(line + "\n")
 
 
-class GraphedStep:
-    """env.step as three torch CUDA graphs around the env's Warp graphs (CUDA only)."""
-
-    def __init__(self, env, warmup_steps: int = 3):
-        self.env = env
-        self.actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
-        for _ in range(warmup_steps):  # kernels compiled, Warp's graphs captured, the allocator warm
-            env.step(self.actions)
-        torch.cuda.synchronize()
-        stream = torch.cuda.current_stream()  # Warp's stream: the env made it torch's current one
-        self.graphs = [torch.cuda.CUDAGraph() for _ in range(3)]
-        for g in self.graphs:
-            g.register_generator_state(env._gen)
-        pool = torch.cuda.graph_pool_handle()
-        # Capturing records without running: the physics and step1 in between run once on unchanged inputs.
-        with torch.cuda.graph(self.graphs[0], pool=pool, stream=stream):
-            env._apply_action(self.actions)
-        env._physics()
-        with torch.cuda.graph(self.graphs[1], pool=pool, stream=stream):
-            self.out = env._after_physics()
-        env._step1()
-        with torch.cuda.graph(self.graphs[2], pool=pool, stream=stream):
-            env._after_step1(self.out[1])
-        self.obs = env._obs
-
-    def step(self, actions: torch.Tensor):
-        env, (g_action, g_after, g_obs) = self.env, self.graphs
-        self.actions.copy_(actions)
-        g_action.replay()
-        env._physics()
-        g_after.replay()
-        env._step1()
-        g_obs.replay()
-        # Copies out of the graphs' pool: the next replay overwrites it, and rsl-rl keeps references (PPO.act
-        # holds the observation it acted on until process_env_step stores it, after the next env.step; the
-        # logger keeps each step's log values until it writes a line). Timed with the rest: a real cost.
-        reward, dones, time_out, log = self.out
-        values = torch.stack(list(log.values()))
-        log_out = dict(zip(log, values.unbind(), strict=True))
-        obs = self.obs.clone()
-        return obs, reward.clone(), dones.clone(), {"time_outs": time_out.clone(), "log": log_out}
-
-
 def make_env(envs: int, randomise: bool):
     from umi_traj.generators import generate
     from umi_wbc.train.config import env_config
@@ -108,7 +56,8 @@ def check(envs: int, steps: int) -> dict:
     stage(f"check: two envs of {envs} worlds")
     eager, graphed_env = make_env(envs, randomise=False), make_env(envs, randomise=False)
     stage("check: capturing")
-    graphed = GraphedStep(graphed_env)
+    graphed_env.capture_step_graphs()
+    graphed = graphed_env
     stage("check: stepping both")
     same_start(eager, graphed_env)
     dim = eager.layout.dim
@@ -131,7 +80,8 @@ def throughput(envs: int, seconds: float, rounds: int) -> dict:
     stage(f"throughput: two envs of {envs} worlds")
     eager, graphed_env = make_env(envs, randomise=True), make_env(envs, randomise=True)
     stage("throughput: capturing")
-    graphed = GraphedStep(graphed_env)
+    graphed_env.capture_step_graphs()
+    graphed = graphed_env
     stage("throughput: timing")
     zero = torch.zeros(envs, eager.num_actions, device="cuda:0")
     for _ in range(3):

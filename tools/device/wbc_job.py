@@ -140,6 +140,7 @@ def train_and_eval(
         entropy_coef=ARGS.entropy_coef,
         init_std=ARGS.init_std,
         pose_latency_range_s=ARGS.pose_latency_range_s,
+        step_graphs=ARGS.step_graphs,
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -172,7 +173,7 @@ def main(args) -> None:
     left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
     results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
     results["knobs"] = {"envs": args.envs, "entropy_coef": args.entropy_coef, "init_std": args.init_std,
-                        "pose_latency_ms": args.pose_latency_ms}
+                        "pose_latency_ms": args.pose_latency_ms, "step_graphs": args.step_graphs}
     pack_run(run, args.name)
     (OUT / ("main.json" if args.name == "ours" else f"main_{args.name}.json")).write_text(json.dumps(results, indent=1))
 
@@ -254,6 +255,7 @@ if __name__ == "__main__":
         q.add_argument("--init-std", type=float,
                        help=f"starting action noise std (default: the facts' {FACTS_INIT_STD})")
         q.add_argument("--pose-latency-ms", help="LO,HI: pose latency per episode in training (default: fixed 10)")
+        q.add_argument("--step-graphs", action="store_true", help="the env's torch phases as CUDA graphs")
     args = ARGS = p.parse_args()
     # Checked before anything runs: a bad range found at training time would have spent the bench and the data.
     from umi_wbc.train.config import pose_latency_range_from_ms

@@ -65,7 +65,7 @@ class WbcEnv(VecEnv):
         self.physics_dt_s = self.model.dt_s
         self.dt = self.physics_dt_s * cfg.decimation
         self.max_episode_length = math.ceil(cfg.episode_s / self.dt)
-        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
+        self._episode_length = torch.zeros(n, dtype=torch.long, device=self.device)
         self.traj = trajectories
         self.layout = ObsLayout(self.spec.joint_names, self.spec.default_joint_pos_rad,
                                 target_times_s=tuple(cfg.target_times_s), target_frame=cfg.target_frame)
@@ -198,7 +198,19 @@ class WbcEnv(VecEnv):
         self._eye4 = torch.eye(4, **f32)
         self._base_start = torch.tensor(cfg.base_start_m, **f32)
         self._obs = None
+        self._graphs: _StepGraphs | None = None
         self.reset_all()
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """Policy steps since each env's reset (N,)."""
+        return self._episode_length
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        # rsl-rl's runner assigns random lengths at the start of learn(); copied, so that the storage stays the one
+        # that the step graphs (capture_step_graphs) read and write.
+        self._episode_length.copy_(value)
 
     # --- physics ---------------------------------------------------------------------------------------------
     def _substeps(self) -> None:
@@ -254,7 +266,7 @@ class WbcEnv(VecEnv):
 
     # --- VecEnv ----------------------------------------------------------------------------------------------
     def get_observations(self) -> TensorDict:
-        return self._obs
+        return self._obs if self._graphs is None else self._obs.clone()
 
     def _compute_obs(self) -> TensorDict:
         delayed = self.tcp_pos_hist.shape[0] - 1 - self.pose_lag  # per env: the slot pose_lag physics steps ago
@@ -278,8 +290,10 @@ class WbcEnv(VecEnv):
                           batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        # Phases of torch work around the Warp graphs (physics; step1 after resets): each torch phase could be
-        # one CUDA graph (tools/device/env_graph_probe.py tries that), Warp's graphs cannot be launched inside one.
+        # Phases of torch work around the Warp graphs (physics; step1 after resets); on a GPU each torch phase
+        # can be a CUDA graph of its own (capture_step_graphs): Warp's graphs cannot be launched inside one.
+        if self._graphs is not None:
+            return self._graphs.step(actions)
         self._apply_action(actions)
         self._physics()
         reward, dones, time_out, log = self._after_physics()
@@ -370,6 +384,23 @@ class WbcEnv(VecEnv):
     def _after_step1(self, reset: torch.Tensor) -> None:
         self._record_reset_tcp(reset)
         self._obs = self._compute_obs()
+
+    def capture_step_graphs(self, warmup_steps: int = 3) -> None:
+        """CUDA only: from now on each step replays its three torch phases as CUDA graphs around the Warp graphs
+        (a launch each instead of ~660 op dispatches: a 4096-env step is bound by launching them). Every env is
+        reset afterwards (the warm-up and the capture step the physics); the curriculum is kept."""
+        if self.device.type != "cuda":
+            raise ValueError(f"step graphs are CUDA graphs; this env runs on {self.device}: leave them off there")
+        saved = self.curriculum_state()
+        self._graphs = None
+        zero = torch.zeros(self.num_envs, self.num_actions, device=self.device)
+        for _ in range(warmup_steps):  # kernels compiled, Warp's graphs captured, the allocator warm
+            self.step(zero)
+        torch.cuda.synchronize()
+        self._graphs = _StepGraphs(self)
+        self.set_curriculum_state(saved)
+        self._nan_resets.zero_()
+        self.reset_all()
 
     # --- resets, randomisation, perturbations ------------------------------------------------------------
     def _uniform(self, shape, lo, hi) -> torch.Tensor:
@@ -502,6 +533,50 @@ class WbcEnv(VecEnv):
             up = any_reset & (level < top) & (self.err_ema[axis] < torch.take(self._thresholds[axis], nxt))
             levels.append(torch.where(up, nxt, level))
         self._sigma_level.copy_(torch.stack(levels))
+
+
+
+class _StepGraphs:
+    """WbcEnv.step's torch phases captured as three CUDA graphs, replayed between the env's Warp launches on the
+    one stream that torch and Warp share (Warp cannot launch a graph on a stream being captured). The env updates
+    its state in place (tests/test_wbc_train.py pins that), so the graphs keep reading and writing its tensors;
+    its torch.Generator is registered with each graph, so that its draws advance on every replay."""
+
+    def __init__(self, env: WbcEnv):
+        self.env = env
+        self.actions = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+        stream = torch.cuda.current_stream()  # Warp's stream (the env made it torch's current one)
+        self.graphs = [torch.cuda.CUDAGraph() for _ in range(3)]
+        for g in self.graphs:
+            g.register_generator_state(env._gen)
+        pool = torch.cuda.graph_pool_handle()
+        # Capturing records without running: the physics and step1 in between run once on unchanged inputs.
+        with torch.cuda.graph(self.graphs[0], pool=pool, stream=stream):
+            env._apply_action(self.actions)
+        env._physics()
+        with torch.cuda.graph(self.graphs[1], pool=pool, stream=stream):
+            self.out = env._after_physics()
+        env._step1()
+        with torch.cuda.graph(self.graphs[2], pool=pool, stream=stream):
+            env._after_step1(self.out[1])
+        self.obs = env._obs
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        env, (g_action, g_after, g_obs) = self.env, self.graphs
+        self.actions.copy_(actions)
+        g_action.replay()
+        env._physics()
+        g_after.replay()
+        env._step1()
+        g_obs.replay()
+        env._obs = self.obs
+        # Copies out of the graphs' pool, which the next replay overwrites: rsl-rl keeps references across a step
+        # (PPO.act holds the observation it acted on until process_env_step stores it, after the next env.step;
+        # the logger keeps each step's log values until it writes a line).
+        reward, dones, time_out, log = self.out
+        values = torch.stack(list(log.values()))
+        return (self.obs.clone(), reward.clone(), dones.clone(),
+                {"time_outs": time_out.clone(), "log": dict(zip(log, values.unbind(), strict=True))})
 
 
 __all__ = ["WbcEnv"]

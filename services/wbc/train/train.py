@@ -133,14 +133,15 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
           progress=None, entropy_coef: float | None = None, init_std: float | None = None,
-          pose_latency_range_s: tuple[float, float] | None = None) -> dict:
+          pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False) -> dict:
     """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
     (umi_wbc.train.dist): its device, seed and share of `num_envs` follow from its rank; rank 0 writes.
     entropy_coef / init_std: None keeps ppo_config's (the facts') values, or a resumed run's (its config.json
     records what ran).
-    pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms)."""
+    pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms).
+    step_graphs: the env's torch phases as CUDA graphs (WbcEnv.capture_step_graphs; CUDA only)."""
     rank = dist.current()
     device = dist.rank_device(device, rank)
     dist.init(device, rank)
@@ -151,13 +152,16 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
                                                                        pose_latency_range_s)
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
                    pose_latency_range_s=pose_latency_range_s)
+    if step_graphs:
+        env.capture_step_graphs()
     knobs = {k: v for k, v in (("entropy_coef", entropy_coef), ("init_std", init_std)) if v is not None}
     train_cfg = ppo_config(num_steps_per_env=num_steps_per_env, max_iterations=iterations, fast=fast, **knobs)
     if rank.main:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.json").write_text(json.dumps({
             "variant": variant, "trajectories": str(trajectories), "num_envs": num_envs, "seed": seed,
-            "world_size": rank.world_size, "env": asdict(env.cfg), "ppo": train_cfg}, indent=1, default=str))
+            "world_size": rank.world_size, "step_graphs": step_graphs, "env": asdict(env.cfg), "ppo": train_cfg},
+            indent=1, default=str))
     runner = _runner_class()(env, train_cfg, log_dir=str(out_dir) if rank.main else None, device=device)
     log = _IterationLog(runner, out_dir / "metrics.jsonl" if rank.main else None, iterations, progress, rank)
     _save_curriculum_with_checkpoints(runner, env)
@@ -194,7 +198,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
               "collect_env_steps_per_s": this_run_steps / max(log.collect_s, 1e-9),
               "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1]),
               "sigma_level": list(env.sigma_level), "device": device, "num_envs": num_envs,
-              "world_size": rank.world_size, "envs_per_rank": local_envs, "rank_weight_digests": digests}
+              "world_size": rank.world_size, "envs_per_rank": local_envs, "step_graphs": step_graphs,
+              "rank_weight_digests": digests}
     if rank.main:
         export_controller(runner, env, out_dir, variant=variant, iterations=total_iterations,
                           trajectories=str(trajectories), env_steps=env_steps, train_wall_s=wall_s,

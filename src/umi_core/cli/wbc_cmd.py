@@ -40,6 +40,8 @@ def train(
     pose_latency_ms: Annotated[str | None, typer.Option(help="LO,HI: each episode's pose latency drawn from "
                                                              "this range, ms (default: the facts' fixed 10)")]
     = None,
+    step_graphs: Annotated[bool, typer.Option("--step-graphs", help="the env's torch work as CUDA graphs (CUDA "
+                                                                    "only; docs/wbc.md)")] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Train with PPO; writes checkpoints, TensorBoard logs and the exported controller to --out."""
@@ -48,6 +50,8 @@ def train(
     # The checks of the arguments come before the imports below (torch, MuJoCo Warp: seconds): refused at once.
     if envs % gpus:
         fail(f"--envs {envs} does not split evenly over {gpus} ranks: give a multiple of {gpus}")
+    if step_graphs and not device.startswith("cuda"):
+        fail(f"--step-graphs are CUDA graphs: use a --device cuda:N, or leave them off on {device}")
     try:
         pose_latency_range_s = None if pose_latency_ms is None else pose_latency_range_from_ms(pose_latency_ms)
     except ValueError as exc:
@@ -86,7 +90,7 @@ def train(
                                device=device, seed=seed, resume=resume, num_steps_per_env=steps_per_env,
                                max_wall_s=None if minutes is None else minutes * 60.0,
                                progress=progress, entropy_coef=entropy_coef, init_std=init_std,
-                               pose_latency_range_s=pose_latency_range_s)
+                               pose_latency_range_s=pose_latency_range_s, step_graphs=step_graphs)
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if not rank.main:
