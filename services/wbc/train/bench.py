@@ -4,7 +4,7 @@ bare: the simulator's MuJoCo Warp backend stepping (PD kernel + physics); env: W
 (physics substeps, observations with noise, rewards, terminations, resets, perturbations); physics only: the env's
 own physics graph on the worlds the env left. Physics steps per second of each, and the ratios (the issue's
 target: env >= 50 % of bare); then the aten ops of a step (per torch phase) and the host waits among them
-(count_ops; none is the goal).
+(count_ops; none is the goal); on a GPU last, the env again with its step graphs (capture_step_graphs).
 
     python -m umi_wbc.train.bench --envs 4096 --device cuda:0
 """
@@ -74,14 +74,8 @@ def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True, profile
         _sync(device)
         captured = env._physics_graph.graph is not None
         _phase(f"env: warm-up step {k + 1} done" + (" (physics graph captured)" if captured else ""))
-    n_policy, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        env.step(torch.randn(envs, env.num_actions, generator=gen, device=device) * 0.5)
-        n_policy += 1
-    _sync(device)
-    wall = time.perf_counter() - t0
-    out["env_physics_steps_per_s"] = envs * n_policy * decimation / wall
-    out["env_policy_steps_per_s"] = envs * n_policy / wall
+    out["env_policy_steps_per_s"] = _policy_steps_per_s(env, gen, seconds)
+    out["env_physics_steps_per_s"] = out["env_policy_steps_per_s"] * decimation
     _phase(f"env: {out['env_physics_steps_per_s']:.0f} physics steps/s")
     # The env's own physics graph alone, on the worlds the env left (fallen, pushed, randomised robots have more
     # contacts than the bare benchmark's standing ones): what the env's torch part costs, apart from physics.
@@ -101,7 +95,33 @@ def run(envs: int, device: str, seconds: float = 5.0, bare: bool = True, profile
                               for _ in range(5)])
     waits = counted.pop("device_waits")
     out.update(counted, device_waits_per_step=len(waits) / 5)
+    if device.startswith("cuda"):
+        # The same env with its torch phases as CUDA graphs (WbcEnv.capture_step_graphs), after the eager
+        # numbers above; a capture that fails is reported, not fatal: the eager numbers stand.
+        try:
+            env.capture_step_graphs()
+            rate = _policy_steps_per_s(env, gen, seconds) * decimation
+        except Exception as exc:
+            out["step_graphs_error"] = f"{type(exc).__name__}: {exc}"
+            _phase(f"env with step graphs: failed ({out['step_graphs_error']})")
+        else:
+            out["env_graphed_physics_steps_per_s"] = rate
+            out["graphed_over_eager"] = rate / out["env_physics_steps_per_s"]
+            if bare:
+                out["env_graphed_over_bare"] = rate / out["bare_physics_steps_per_s"]
+            _phase(f"env with step graphs: {rate:.0f} physics steps/s")
     return out
+
+
+def _policy_steps_per_s(env: WbcEnv, gen: torch.Generator, seconds: float) -> float:
+    """Env steps (all worlds) per second with random actions, for about ``seconds``."""
+    device = str(env.device)
+    n_policy, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        env.step(torch.randn(env.num_envs, env.num_actions, generator=gen, device=device) * 0.5)
+        n_policy += 1
+    _sync(device)
+    return env.num_envs * n_policy / (time.perf_counter() - t0)
 
 
 # The torch phases of WbcEnv.step, around its two Warp graphs (physics; step1).

@@ -209,8 +209,9 @@ class WbcEnv(VecEnv):
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
         # rsl-rl's runner assigns random lengths at the start of learn(); copied, so that the storage stays the one
-        # that the step graphs (capture_step_graphs) read and write.
-        self._episode_length.copy_(value)
+        # that the step graphs (capture_step_graphs) read and write. (`buf += 1` hands the same tensor back.)
+        if value is not self._episode_length:
+            self._episode_length.copy_(value)
 
     # --- physics ---------------------------------------------------------------------------------------------
     def _substeps(self) -> None:
