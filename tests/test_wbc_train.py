@@ -179,6 +179,61 @@ def test_an_env_step_never_waits_for_the_device(toss_file):
     env.step(torch.zeros(3, 18))  # the counting wrappers are gone again: the env steps as before
 
 
+def test_a_rollout_step_never_waits_for_the_device(toss_file, tmp_path):
+    """rsl-rl's collection loop (act, env.step, the algorithm's and the logger's processing of the step) queues
+    its work without reading device values: rsl-rl's own logger read the finished episodes to the host in every
+    step (checked here too, so the counter would see a wait if one came back)."""
+    from umi_wbc.train.bench import OpCounter
+    from umi_wbc.train.config import ppo_config
+    from umi_wbc.train.train import _IterationLog, _runner_class, make_env
+
+    env = make_env(toss_file, "ours", 4, "cpu", seed=3)
+    runner = _runner_class()(env, ppo_config(num_steps_per_env=30, max_iterations=1), log_dir=str(tmp_path),
+                             device="cpu")
+    log = _IterationLog(runner, None, 1)
+    runner.logger.init_logging_writer()  # what learn() does first: a writer, so the logger keeps episodes
+    obs = env.get_observations()
+    gen = torch.Generator().manual_seed(0)
+    with torch.inference_mode(), OpCounter() as counted:
+        for _ in range(30):  # random actions: episodes end within a few steps
+            actions = runner.alg.act(obs) + torch.randn(4, 18, generator=gen) * 3.0
+            obs, rewards, dones, extras = env.step(actions)
+            runner.alg.process_env_step(obs, rewards, dones, extras)
+            runner.logger.process_env_step(rewards, dones, extras)
+    assert counted.waits == []
+    log.episodes.flush()
+    assert len(runner.logger.rewbuffer) == len(runner.logger.lenbuffer) > 0
+    with OpCounter() as counted:
+        log.episodes._process(rewards, torch.ones_like(dones), extras)  # rsl-rl's own
+    assert counted.waits, "rsl-rl's logger no longer waits: _EpisodeStats may go"
+
+
+def test_the_device_episode_stats_keep_what_rsl_rls_logger_keeps():
+    from rsl_rl.utils.logger import Logger
+
+    from umi_wbc.train.train import _EpisodeStats
+
+    def logger():
+        lg = Logger(None, {"algorithm": {}}, {}, num_envs=6, is_distributed=False, gpu_world_size=1,
+                    gpu_global_rank=0, device="cpu")
+        lg.writer = object()  # a writer is what makes it keep episodes
+        return lg
+
+    theirs, ours = logger(), logger()
+    stats = _EpisodeStats(ours, "cpu")
+    gen = torch.Generator().manual_seed(4)
+    for _ in range(120):
+        rewards, dones = torch.rand(6, generator=gen), torch.rand(6, generator=gen) < 0.3
+        theirs.process_env_step(rewards, dones, {"log": {"x": rewards.mean()}})
+        ours.process_env_step(rewards, dones, {"log": {"x": rewards.mean()}})
+    stats.flush()
+    assert len(ours.rewbuffer) == 100 and len(ours.ep_extras) == len(theirs.ep_extras) == 120
+    # The last 100 episodes: the same set (the deque keeps them in env order within a step, the ring by slot).
+    assert sorted(ours.rewbuffer) == pytest.approx(sorted(theirs.rewbuffer))
+    assert sorted(ours.lenbuffer) == sorted(theirs.lenbuffer)
+    assert torch.equal(ours.cur_reward_sum, theirs.cur_reward_sum)
+
+
 def test_the_op_counter_sees_each_kind_of_host_wait():
     from umi_wbc.train.bench import count_ops
 

@@ -15,6 +15,7 @@ import sys
 import time
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from umi_sim.backend import make_backend
 from umi_sim.model import RobotModel
@@ -144,23 +145,25 @@ def _waits(name: str, args: tuple) -> bool:
     return False
 
 
+class OpCounter(TorchDispatchMode):
+    """Within ``with OpCounter() as c:`` c.total counts the aten ops dispatched and c.waits names those that make
+    the host wait for the device (_waits), on any device, a CPU included."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.total, self.waits = 0, []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.total += 1
+        if _waits(func.overloadpacket._qualified_op_name.replace("::", "."), args):
+            self.waits.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
 def count_ops(env: WbcEnv, actions: list[torch.Tensor]) -> dict:
     """The aten ops that env.step dispatches, per step on average and per torch phase, and every op that waits for
     the device (their names; none is the goal). A GPU step is bound by its kernel launches, and each wait stops
     the host from queueing work while the device runs: both are counted on any device, a CPU included."""
-    from torch.utils._python_dispatch import TorchDispatchMode
-
-    class _Count(TorchDispatchMode):
-        def __init__(self) -> None:
-            super().__init__()
-            self.total, self.waits = 0, []
-
-        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-            self.total += 1
-            if _waits(func.overloadpacket._qualified_op_name.replace("::", "."), args):
-                self.waits.append(str(func))
-            return func(*args, **(kwargs or {}))
-
     phases = dict.fromkeys(TORCH_PHASES, 0)
 
     def counted(name):
@@ -176,7 +179,7 @@ def count_ops(env: WbcEnv, actions: list[torch.Tensor]) -> dict:
     for name in TORCH_PHASES:
         setattr(env, name, counted(name))  # instance attributes shadow the methods until deleted below
     try:
-        with _Count() as mode:
+        with OpCounter() as mode:
             for a in actions:
                 env.step(a)
     finally:

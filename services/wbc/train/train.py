@@ -65,6 +65,50 @@ def export_controller(runner, env: WbcEnv, out_dir: Path, **provenance) -> Path:
     return out_dir
 
 
+class _EpisodeStats:
+    """rsl-rl's Logger.process_env_step without its wait for the device in every env step: that one reads the
+    finished episodes' returns and lengths to the host (`nonzero`, `.cpu()`) each step, so the host cannot queue
+    the next step while the GPU runs this one. Here they go into a ring of the logger's buffer size on the
+    device, read once per iteration (flush, before the logger writes its line): the same last-100-episodes mean
+    (if more than 100 episodes end in one step, some 100 of them are kept rather than the last 100 in env order)."""
+
+    def __init__(self, logger, device: str):
+        self.logger, self.size = logger, logger.rewbuffer.maxlen
+        self._process = logger.process_env_step
+        self._returns = torch.zeros(self.size + 1, device=device)  # the last slot takes the envs not done
+        self._lengths = torch.zeros(self.size + 1, device=device)
+        self._count = torch.zeros((), dtype=torch.long, device=device)
+        logger.process_env_step = self
+
+    def __call__(self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict,
+                 intrinsic_rewards: torch.Tensor | None = None) -> None:
+        lg = self.logger
+        if lg.writer is None or intrinsic_rewards is not None:  # no writer: nothing to keep; RND: rsl-rl's own
+            self._process(rewards, dones, extras, intrinsic_rewards)
+            return
+        if "episode" in extras:
+            lg.ep_extras.append(extras["episode"])
+        elif "log" in extras:
+            lg.ep_extras.append(extras["log"])
+        lg.cur_reward_sum += rewards
+        lg.cur_episode_length += 1
+        done = dones > 0
+        slot = torch.where(done, (self._count + done.cumsum(0) - 1) % self.size, self.size)
+        self._returns.scatter_(0, slot, lg.cur_reward_sum)
+        self._lengths.scatter_(0, slot, lg.cur_episode_length)
+        self._count += done.sum()
+        lg.cur_reward_sum.masked_fill_(done, 0.0)
+        lg.cur_episode_length.masked_fill_(done, 0.0)
+
+    def flush(self) -> None:
+        """The ring into the logger's deques (what its log line and ours read)."""
+        n = min(int(self._count), self.size)
+        if n:
+            for buffer, ring in ((self.logger.rewbuffer, self._returns), (self.logger.lenbuffer, self._lengths)):
+                buffer.clear()
+                buffer.extend(ring[:n].tolist())
+
+
 class _IterationLog:
     """One JSON line per PPO iteration in <run>/metrics.jsonl (curves without TensorBoard: umi wbc curves), and
     progress(done, total, pos err, orn err) for the CLI's bar. Hooks rsl-rl's own per-iteration log call."""
@@ -76,8 +120,10 @@ class _IterationLog:
         self.file = path.open("a") if path is not None else None  # rank 0's alone
         self._log = runner.logger.log
         runner.logger.log = self
+        self.episodes = _EpisodeStats(runner.logger, runner.device)
 
     def __call__(self, *args, **kwargs):
+        self.episodes.flush()
         self._log(*args, **kwargs)
         env, lg = self.runner.env, self.runner.logger
         dist.agree_curriculum(env, self.rank)  # every rank, every iteration: one curriculum
