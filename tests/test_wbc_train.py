@@ -302,6 +302,32 @@ def test_a_masked_reset_resets_those_envs_and_leaves_the_others(toss_file):
     assert bool(((ratio >= lo - 1e-6) & (ratio <= hi + 1e-6)).all())
 
 
+def test_every_randomised_field_is_drawn_from_its_own_range(toss_file):
+    """The resets' draws come from one block of uniform numbers (_UniformDraws): each field from its range, each
+    from its own columns (kp and kd ratios share a range, not their numbers)."""
+    from umi_traj.trajset import TrajectorySet
+
+    env = WbcEnv(env_config(num_envs=256, seed=6), TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
+    dr, eps = env.cfg.randomisation, 1e-5
+
+    def within(x, lo, hi, spread_frac=0.8):
+        assert float(x.min()) >= lo - eps and float(x.max()) <= hi + eps, (float(x.min()), float(x.max()), lo, hi)
+        assert float(x.max() - x.min()) >= spread_frac * (hi - lo)  # the whole range, not a corner of it
+
+    within(env.geom_friction[:, env.dr_geoms, 0], *dr.friction_range)
+    within(env.body_mass[:, env.dr_bodies] - env._nominal["body_mass"][:, env.dr_bodies],
+           -dr.added_mass_kg, dr.added_mass_kg)
+    within(env.body_ipos[:, env.dr_bodies] - env._nominal["body_ipos"][:, env.dr_bodies],
+           -dr.com_offset_m, dr.com_offset_m)
+    within(env.kp_ratio, *dr.kp_ratio)
+    within(env.kd_ratio, *dr.kd_ratio)
+    within(env.dof_damping[:, 6:], *dr.joint_damping)
+    within(env.dof_frictionloss[:, 6:], *dr.joint_friction)
+    within(env.qpos[:, 0] - env.cfg.base_start_m[0], -dr.init_xy_m, dr.init_xy_m)
+    assert not torch.equal(env.kp_ratio, env.kd_ratio)
+    assert not torch.equal(env.dof_damping[:, 6:], env.dof_frictionloss[:, 6:])
+
+
 def test_training_ends_an_episode_on_every_contact_the_evaluation_counts(env, toss_file):
     """terminate_on="survival" (default): the calves end an episode too, the gripper does not; "facts": the
     official list only."""

@@ -117,6 +117,7 @@ class WbcEnv(VecEnv):
         self._lags = [-((s - latency_steps) // cfg.decimation) for s in range(cfg.decimation)]
         self.action_hist = torch.zeros(max(self._lags) + 1, n, nj, **f32)
         self.sub_targets = torch.zeros(cfg.decimation, n, nj, **f32)
+        self._lag_index = torch.tensor(self._lags, device=self.device)
         self.kp = self.kp_nominal.repeat(n, 1)
         self.kd = self.kd_nominal.repeat(n, 1)
         self._wp_targets = [wp.from_torch(self.sub_targets[s]) for s in range(cfg.decimation)]
@@ -165,8 +166,18 @@ class WbcEnv(VecEnv):
         self._first_dr_geom = int(dr_geoms[0])  # a host int: indexing with a device scalar syncs
         dr = cfg.randomisation
         # Made once: a tensor made from host data in a step is a host-to-device copy, which waits for the device.
-        self._transport_pos_std_m = torch.tensor(dr.transport_pos_std_m, **f32)
-        self._transport_euler_std_rad = torch.tensor(dr.transport_euler_std_rad, **f32)
+        # The transport's position (3) and euler (3) noise std, drawn as one (N, 6) normal.
+        self._transport_std = torch.tensor((*dr.transport_pos_std_m, *dr.transport_euler_std_rad), **f32)
+        # Each reset's and each step's pushes' uniform draws as one rand each (a GPU step is bound by its launches).
+        nb, spread = len(dr.mass_bodies), (self.q_hi - self.q_lo) * dr.init_joint_range_frac
+        self._reset_draws = _UniformDraws(
+            n, self._gen, xy=((2,), -dr.init_xy_m, dr.init_xy_m), yaw=((), -dr.init_yaw_rad, dr.init_yaw_rad),
+            joints=((nj,), -spread, spread), friction=((1,), *dr.friction_range),
+            mass=((nb,), -dr.added_mass_kg, dr.added_mass_kg), com=((nb, 3), -dr.com_offset_m, dr.com_offset_m),
+            kp=((nj,), *dr.kp_ratio), kd=((nj,), *dr.kd_ratio), damping=((nj,), *dr.joint_damping),
+            frictionloss=((nj,), *dr.joint_friction))
+        self._push_draws = _UniformDraws(n, self._gen, linear=((2,), -dr.push_linear_mps, dr.push_linear_mps),
+                                         angular=((3,), -dr.push_angular_radps, dr.push_angular_radps))
         self.target_times = torch.tensor(cfg.target_times_s, **f32)
         # The env asks for targets at its episode time plus fixed offsets (now; the preview). Where the policy step
         # and the offsets are whole steps of the trajectories' grid (20 ms and 5 ms at 200 Hz, the defaults), it
@@ -308,8 +319,9 @@ class WbcEnv(VecEnv):
         self.action.copy_(torch.nan_to_num(actions.clamp(-100.0, 100.0)))
         self.action_hist[1:] = self.action_hist[:-1].clone()
         self.action_hist[0] = self.action
-        for s, lag in enumerate(self._lags):
-            self.sub_targets[s] = self.default_q + self.spec.action_scale * self.action_hist[lag]
+        # Each substep's target from the action its lag points at, for all substeps in one indexed op.
+        torch.add(self.default_q, self.action_hist[self._lag_index], alpha=self.spec.action_scale,
+                  out=self.sub_targets)
         self.tcp_pos_hist[: self._hist_new] = self.tcp_pos_hist[cfg.decimation:].clone()
         self.tcp_rot_hist[: self._hist_new] = self.tcp_rot_hist[cfg.decimation:].clone()
         self.dq_prev.copy_(self.qvel[:, 6:])
@@ -404,12 +416,6 @@ class WbcEnv(VecEnv):
         self.reset_all()
 
     # --- resets, randomisation, perturbations ------------------------------------------------------------
-    def _uniform(self, shape, lo, hi) -> torch.Tensor:
-        return torch.rand(shape, generator=self._gen, device=self.device) * (hi - lo) + lo
-
-    def _normal(self, shape, std: torch.Tensor) -> torch.Tensor:
-        return torch.randn(shape, generator=self._gen, device=self.device) * std
-
     def reset_all(self) -> None:
         every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         self._reset(every)
@@ -420,15 +426,15 @@ class WbcEnv(VecEnv):
         """Reset the envs in ``mask``: fresh draws for every env, kept where the mask is set (a few thousand
         random numbers cost less than the GPU sync that selecting the envs would)."""
         dr = self.cfg.randomisation
-        n, nj = self.num_envs, self.num_actions
+        n = self.num_envs
         m1 = mask.unsqueeze(-1)
         qpos = self.home_qpos.repeat(n, 1)
         qpos[:, 0:3] = self._base_start
-        spread = (self.q_hi - self.q_lo) * dr.init_joint_range_frac
         if dr.enabled:
-            qpos[:, 0:2] += self._uniform((n, 2), -dr.init_xy_m, dr.init_xy_m)
-            qpos[:, 3:7] = quat_from_yaw(self._uniform((n,), -dr.init_yaw_rad, dr.init_yaw_rad))
-            qpos[:, 7:] += self._uniform((n, nj), -1.0, 1.0) * spread
+            draw = self._reset_draws()
+            qpos[:, 0:2] += draw["xy"]
+            qpos[:, 3:7] = quat_from_yaw(draw["yaw"])
+            qpos[:, 7:] += draw["joints"]
         qpos[:, 7:] = torch.clamp(qpos[:, 7:], self.q_lo, self.q_hi)
         # In place: Warp holds these buffers.
         self.qpos.copy_(torch.where(m1, qpos, self.qpos))
@@ -445,21 +451,16 @@ class WbcEnv(VecEnv):
             field.copy_(torch.where(mask.view(-1, *(1,) * (field.dim() - 1)), nominal, field))
         if dr.enabled:
             # Reset envs are at their nominal values now: the draws are added to those.
-            fr = self._uniform((n, 1), *dr.friction_range)
-            self.geom_friction[:, self.dr_geoms, 0] = torch.where(m1, fr, self.geom_friction[:, self.dr_geoms, 0])
-            nb = self.dr_bodies.numel()
+            self.geom_friction[:, self.dr_geoms, 0] = torch.where(m1, draw["friction"],
+                                                                  self.geom_friction[:, self.dr_geoms, 0])
             mass = self.body_mass[:, self.dr_bodies]
-            self.body_mass[:, self.dr_bodies] = torch.where(
-                m1, mass + self._uniform((n, nb), -dr.added_mass_kg, dr.added_mass_kg), mass)
+            self.body_mass[:, self.dr_bodies] = torch.where(m1, mass + draw["mass"], mass)
             ipos = self.body_ipos[:, self.dr_bodies]
-            self.body_ipos[:, self.dr_bodies] = torch.where(
-                m1.unsqueeze(-1), ipos + self._uniform((n, nb, 3), -dr.com_offset_m, dr.com_offset_m), ipos)
-            self.kp_ratio.copy_(torch.where(m1, self._uniform((n, nj), *dr.kp_ratio), self.kp_ratio))
-            self.kd_ratio.copy_(torch.where(m1, self._uniform((n, nj), *dr.kd_ratio), self.kd_ratio))
-            self.dof_damping[:, 6:] = torch.where(m1, self._uniform((n, nj), *dr.joint_damping),
-                                                  self.dof_damping[:, 6:])
-            self.dof_frictionloss[:, 6:] = torch.where(m1, self._uniform((n, nj), *dr.joint_friction),
-                                                       self.dof_frictionloss[:, 6:])
+            self.body_ipos[:, self.dr_bodies] = torch.where(m1.unsqueeze(-1), ipos + draw["com"], ipos)
+            self.kp_ratio.copy_(torch.where(m1, draw["kp"], self.kp_ratio))
+            self.kd_ratio.copy_(torch.where(m1, draw["kd"], self.kd_ratio))
+            self.dof_damping[:, 6:] = torch.where(m1, draw["damping"], self.dof_damping[:, 6:])
+            self.dof_frictionloss[:, 6:] = torch.where(m1, draw["frictionloss"], self.dof_frictionloss[:, 6:])
             if self._pose_lag_range is not None:
                 lo, hi = self._pose_lag_range
                 lag = torch.randint(lo, hi + 1, (n,), generator=self._gen, device=self.device)
@@ -478,17 +479,17 @@ class WbcEnv(VecEnv):
         n = self.num_envs
         if dr.pushes:
             due = self._due(dr.push_every_s).unsqueeze(-1)
-            self.qvel[:, 0:2] += torch.where(due, self._uniform((n, 2), -dr.push_linear_mps, dr.push_linear_mps),
-                                             0.0)
-            w_world = self._uniform((n, 3), -dr.push_angular_radps, dr.push_angular_radps)
+            push = self._push_draws()
+            self.qvel[:, 0:2] += torch.where(due, push["linear"], 0.0)
+            w_world = push["angular"]
             rot = quat_to_mat(self.qpos[:, 3:7])
             self.qvel[:, 3:6] += torch.where(due, (rot.transpose(-1, -2) @ w_world.unsqueeze(-1)).squeeze(-1), 0.0)
         if dr.transports:
             due = self._due(dr.transport_every_s).view(-1, 1, 1)
             # The robot appears moved by a random rigid motion about its base (an odometry jump): the targets
             # move by the inverse, so the task frame jumps while the physics goes on untouched.
-            d_pos = self._normal((n, 3), self._transport_pos_std_m)
-            e = self._normal((n, 3), self._transport_euler_std_rad)
+            noise = torch.randn((n, 6), generator=self._gen, device=self.device) * self._transport_std
+            d_pos, e = noise[:, :3], noise[:, 3:]
             rot = quat_to_mat(quat_from_euler_xyz(e[:, 0], e[:, 1], e[:, 2]))
             base = self.qpos[:, 0:3]
             move = se3(rot, base + d_pos - (rot @ base.unsqueeze(-1)).squeeze(-1))
@@ -535,6 +536,29 @@ class WbcEnv(VecEnv):
             levels.append(torch.where(up, nxt, level))
         self._sigma_level.copy_(torch.stack(levels))
 
+
+
+class _UniformDraws:
+    """Named uniform draws of different ranges and shapes for N envs from one torch.rand and one fused
+    multiply-add (two kernels, where a draw of its own cost three): ``draws()`` -> {name: (N, *shape)}, views of
+    one block. Ranges: numbers or tensors of the draw's shape (the device's)."""
+
+    def __init__(self, n: int, gen: torch.Generator, **draws: tuple[tuple[int, ...], object, object]):
+        self.n, self.gen, device = n, gen, gen.device
+        lo, span, self.parts, start = [], [], [], 0
+        for name, (shape, low, high) in draws.items():
+            low_t = torch.as_tensor(low, dtype=torch.float32, device=device).expand(shape).reshape(-1)
+            high_t = torch.as_tensor(high, dtype=torch.float32, device=device).expand(shape).reshape(-1)
+            lo.append(low_t)
+            span.append(high_t - low_t)
+            self.parts.append((name, start, low_t.numel(), shape))
+            start += low_t.numel()
+        self.lo, self.span = torch.cat(lo), torch.cat(span)
+
+    def __call__(self) -> dict[str, torch.Tensor]:
+        u = torch.rand((self.n, self.lo.numel()), generator=self.gen, device=self.gen.device)
+        u = torch.addcmul(self.lo, u, self.span)
+        return {name: u[:, s:s + w].view(self.n, *shape) for name, s, w, shape in self.parts}
 
 
 class _StepGraphs:
