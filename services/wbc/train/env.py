@@ -290,7 +290,7 @@ class WbcEnv(VecEnv):
                 targets, self.action, self.default_q)
         clean = build_actor_obs(*args)
         actor = add_noise(self.layout, clean, self._gen, self._noise_amp)
-        rot = quat_to_mat(base_quat)
+        rot = base[:, :3, :3]
         lin_vel_body = (rot.transpose(-1, -2) @ self.qvel[:, 0:3].unsqueeze(-1)).squeeze(-1)
         privileged = torch.cat((lin_vel_body, self.kp_ratio, self.kd_ratio,
                                 self.geom_friction[:, self._first_dr_geom, :1],
