@@ -50,6 +50,25 @@ def _run(path, service, *extra):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
 
 
+def test_a_stop_while_the_service_is_still_importing_is_a_clean_exit(tmp_path):
+    """SIGTERM (umi down) or Ctrl-C before the service's handlers exist: exit 0 at once, not killed by the signal."""
+    path = tmp_path / "slow.yaml"
+    path.write_text(COMPOSE.format(robot="s0", port=free_port(), params="{}", netem="[]")
+                    .replace("runtime_fixtures:Pinger", "slow_import_fixture:Never"))
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        proc = _run(path, "pinger")
+        try:
+            assert proc.stderr.readline().strip() == "slow_import_fixture: importing"
+            t0 = time.monotonic()
+            proc.send_signal(sig)
+            assert proc.wait(timeout=10) == 0, (sig, proc.returncode)
+            assert time.monotonic() - t0 < 5.0  # it did not sit out the import's minute
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+
+
 def test_service_announces_itself_reports_status_and_stops_cleanly(tmp_path):
     port = free_port()
     path = _compose(tmp_path, "s1", port, params="{rate_hz: 100.0, slow_every: 50, busy_s: 0.05}")

@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
+import threading
 
 from umi_core.compose import Compose, ComposeError, import_service_class, load, service_config
 from umi_core.logutil import setup_logging
@@ -55,7 +57,17 @@ def apply_sched(sched) -> str:
     return "; ".join(problems)
 
 
+def _exit_on_stop(signum: int, frame) -> None:
+    raise SystemExit(0)
+
+
 def main(argv: list[str] | None = None) -> int:
+    if threading.current_thread() is threading.main_thread():
+        # Until the service's own handlers are installed (after its imports and construction: seconds with torch
+        # or MuJoCo), SIGINT/SIGTERM end the process as a clean stop (0) rather than the default kill (-signum):
+        # nothing has started that needs stopping. Raising here is safe: it unwinds, it takes no lock.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _exit_on_stop)
     parser = argparse.ArgumentParser(prog="python -m umi_core.run", description=__doc__.splitlines()[0])
     parser.add_argument("compose")
     parser.add_argument("service")
@@ -77,10 +89,14 @@ def main(argv: list[str] | None = None) -> int:
     spec = compose.services[args.service]
     sched_problem = apply_sched(spec.sched)  # before the session opens: Zenoh's threads inherit it
     bus = bus_for(compose, spec.host, source=args.service)
-    service = cls(args.service, cfg, bus)
-    if sched_problem:
-        service.event(sched_problem)
-    signals = install_signal_handlers(service)
+    try:
+        service = cls(args.service, cfg, bus)
+        if sched_problem:
+            service.event(sched_problem)
+        signals = install_signal_handlers(service)
+    except BaseException:  # a stop or an error before the service runs: its session closes all the same
+        bus.close()
+        raise
     reporter = StatusReporter(service)
     reporter.start()
     code = 0
