@@ -170,14 +170,14 @@ services:
 
 
 def start_service(tmp_path: Path, service: str, run: str, robot: str, params: str,
-                  **popen) -> tuple[subprocess.Popen, int]:
+                  env: dict[str, str] | None = None, **popen) -> tuple[subprocess.Popen, int]:
     """``python -m umi_core.run`` of a compose file holding one service (params: a YAML/JSON mapping) that
     listens on a free loopback port; returns the process and the port a test bus connects to."""
     port = free_port()
     path = tmp_path / f"{service}-{port}.yaml"
     path.write_text(ONE_SERVICE_COMPOSE.format(service=service, robot=robot, port=port, run=run, params=params))
     proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), service], cwd=REPO_ROOT,
-                            env=child_env(), text=True, **popen)
+                            env=env or child_env(), text=True, **popen)
     return proc, port
 
 

@@ -23,38 +23,22 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from helpers import REPO_ROOT, TESTS_DIR, child_env, free_port, wait_for  # noqa: E402
+from helpers import TESTS_DIR, child_env, start_service, wait_for  # noqa: E402
 
 from umi_core.bus import Bus, zenoh_config  # noqa: E402
-
-COMPOSE = """
-name: stress
-robot: {robot}
-network:
-  hosts:
-    local:
-      mode: peer
-      listen: [tcp/127.0.0.1:{port}]
-services:
-  pinger:
-    host: local
-    run: runtime_fixtures:Pinger
-    params: {{rate_hz: 100.0, slow_every: 50, busy_s: 0.05}}
-"""
 
 
 def one_run(k: int, folder: Path, timeout_s: float) -> tuple[str, float | str]:
     """('ok', seconds from SIGTERM to exit), ('exit N', seconds) or ('hang', the file with the stacks)."""
-    port, robot = free_port(), f"stress{k}"
-    compose = folder / f"{robot}.yaml"
-    compose.write_text(COMPOSE.format(robot=robot, port=port))
+    robot = f"stress{k}"
     err = folder / f"{robot}.stderr.txt"
     # tests/ for the service class; a PYTHONPATH given to this script first (e.g. another tree's umi_core).
     env = child_env(PYTHONPATH=os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(TESTS_DIR)) if p),
                     PYTHONFAULTHANDLER="1")
     with err.open("w") as err_file:
-        proc = subprocess.Popen([sys.executable, "-m", "umi_core.run", str(compose), "pinger"],
-                                stdout=subprocess.DEVNULL, stderr=err_file, env=env, cwd=REPO_ROOT)
+        proc, port = start_service(folder, "pinger", "runtime_fixtures:Pinger", robot,
+                                   "{rate_hz: 100.0, slow_every: 50, busy_s: 0.05}", env=env,
+                                   stdout=subprocess.DEVNULL, stderr=err_file)
         try:
             with Bus(zenoh_config(mode="peer", connect=[f"tcp/127.0.0.1:{port}"]), robot=robot) as bus:
                 statuses = []

@@ -169,7 +169,7 @@ class WbcEnv(VecEnv):
         # The transport's position (3) and euler (3) noise std, drawn as one (N, 6) normal.
         self._transport_std = torch.tensor((*dr.transport_pos_std_m, *dr.transport_euler_std_rad), **f32)
         # Each reset's and each step's pushes' uniform draws as one rand each (a GPU step is bound by its launches).
-        nb, spread = len(dr.mass_bodies), (self.q_hi - self.q_lo) * dr.init_joint_range_frac
+        nb, spread = self.dr_bodies.numel(), (self.q_hi - self.q_lo) * dr.init_joint_range_frac
         self._reset_draws = _UniformDraws(
             n, self._gen, xy=((2,), -dr.init_xy_m, dr.init_xy_m), yaw=((), -dr.init_yaw_rad, dr.init_yaw_rad),
             joints=((nj,), -spread, spread), friction=((1,), *dr.friction_range),
@@ -400,8 +400,9 @@ class WbcEnv(VecEnv):
 
     def capture_step_graphs(self, warmup_steps: int = 3) -> None:
         """CUDA only: from now on each step replays its three torch phases as CUDA graphs around the Warp graphs
-        (a launch each instead of ~660 op dispatches: a 4096-env step is bound by launching them). Every env is
-        reset afterwards (the warm-up and the capture step the physics); the curriculum is kept."""
+        (a launch each instead of ~630 op dispatches; on an H100 at 4096 envs, 1.03x the eager step, which no
+        longer waits for the device: docs/wbc.md). Every env is reset afterwards (the warm-up and the capture
+        step the physics); the curriculum is kept."""
         if self.device.type != "cuda":
             raise ValueError(f"step graphs are CUDA graphs; this env runs on {self.device}: leave them off there")
         saved = self.curriculum_state()
@@ -535,7 +536,6 @@ class WbcEnv(VecEnv):
             up = any_reset & (level < top) & (self.err_ema[axis] < torch.take(self._thresholds[axis], nxt))
             levels.append(torch.where(up, nxt, level))
         self._sigma_level.copy_(torch.stack(levels))
-
 
 
 class _UniformDraws:
