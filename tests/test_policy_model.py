@@ -135,7 +135,7 @@ def test_training_lowers_the_loss_and_sampling_is_reproducible():
     assert torch.allclose(clone.predict_action(obs, generator=torch.Generator().manual_seed(3)), a)
     # EMA weights differ from the trained ones (they lag) and are finite.
     ema.copy_to(ema_parameters(clone))
-    diffs = [float((p - q).abs().max()) for p, q in zip(clone.parameters(), policy.parameters(), strict=True)]
+    diffs = [float((p - q).detach().abs().max()) for p, q in zip(clone.parameters(), policy.parameters(), strict=True)]
     assert max(diffs) > 0 and all(np.isfinite(diffs))
 
 
