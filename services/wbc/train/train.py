@@ -139,7 +139,7 @@ class _IterationLog:
             "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1]),
             "sigma_pos_m2": env.cfg.curriculum.pos_sigmas_m2[env.sigma_level[0]],
             "sigma_orn_rad": env.cfg.curriculum.orn_sigmas_rad[env.sigma_level[1]],
-            "action_std": float(kwargs["action_std"].mean()),
+            "action_std": float(kwargs["action_std"].detach().mean()),
         }
         self.file.write(json.dumps(row) + "\n")
         self.file.flush()
