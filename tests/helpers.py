@@ -106,6 +106,13 @@ def child_env(**extra: str) -> dict[str, str]:
     return env
 
 
+def fixtures_env(**extra: str) -> dict[str, str]:
+    """child_env with tests/ on PYTHONPATH, after any PYTHONPATH given (e.g. another tree's umi_core): for the
+    services defined in tests/ (runtime_fixtures, slow_import_fixture)."""
+    path = os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(TESTS_DIR)) if p)
+    return child_env(PYTHONPATH=path, **extra)
+
+
 def start_peer(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
     """Start tests/peer.py in its own process; returns once it printed 'ready'."""
     proc = subprocess.Popen(

@@ -11,7 +11,7 @@ import threading
 import time
 
 import pytest
-from helpers import REPO_ROOT, TESTS_DIR, child_env, free_port, wait_for
+from helpers import REPO_ROOT, fixtures_env, free_port, start_service, wait_for
 
 from umi_core import msgs
 from umi_core.bus import Bus, zenoh_config
@@ -45,18 +45,16 @@ def _compose(tmp_path, robot, port, params="{}", netem="[]"):
 
 
 def _run(path, service, *extra):
-    env = child_env(PYTHONPATH=f"{TESTS_DIR}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    env = fixtures_env()
     return subprocess.Popen([sys.executable, "-m", "umi_core.run", str(path), service, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO_ROOT)
 
 
 def test_a_stop_while_the_service_is_still_importing_is_a_clean_exit(tmp_path):
     """SIGTERM (umi down) or Ctrl-C before the service's handlers exist: exit 0 at once, not killed by the signal."""
-    path = tmp_path / "slow.yaml"
-    path.write_text(COMPOSE.format(robot="s0", port=free_port(), params="{}", netem="[]")
-                    .replace("runtime_fixtures:Pinger", "slow_import_fixture:Never"))
     for sig in (signal.SIGTERM, signal.SIGINT):
-        proc = _run(path, "pinger")
+        proc, _ = start_service(tmp_path, "slow", "slow_import_fixture:Never", "s0", "{}", env=fixtures_env(),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         try:
             assert proc.stderr.readline().strip() == "slow_import_fixture: importing"
             t0 = time.monotonic()

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import os
 import signal
 import subprocess
 import sys
@@ -23,7 +22,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from helpers import TESTS_DIR, child_env, start_service, wait_for  # noqa: E402
+from helpers import fixtures_env, start_service, wait_for  # noqa: E402
 
 from umi_core.bus import Bus, zenoh_config  # noqa: E402
 
@@ -32,9 +31,7 @@ def one_run(k: int, folder: Path, timeout_s: float) -> tuple[str, float | str]:
     """('ok', seconds from SIGTERM to exit), ('exit N', seconds) or ('hang', the file with the stacks)."""
     robot = f"stress{k}"
     err = folder / f"{robot}.stderr.txt"
-    # tests/ for the service class; a PYTHONPATH given to this script first (e.g. another tree's umi_core).
-    env = child_env(PYTHONPATH=os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(TESTS_DIR)) if p),
-                    PYTHONFAULTHANDLER="1")
+    env = fixtures_env(PYTHONFAULTHANDLER="1")
     with err.open("w") as err_file:
         proc, port = start_service(folder, "pinger", "runtime_fixtures:Pinger", robot,
                                    "{rate_hz: 100.0, slow_every: 50, busy_s: 0.05}", env=env,
