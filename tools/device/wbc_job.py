@@ -34,7 +34,8 @@ WORK = Path("/tmp/wbc_job")
 # Warp's kernel cache: compiling MuJoCo Warp's kernels takes minutes on a fresh machine. The job leaves the cache
 # in $OUT (warp_cache.tgz, if it fits the 16 MiB a returned file may have); a later session carries it back in a
 # call of its own before the job's: mkdir -p /tmp/warpcache && tar xzf .dev/warpcache/warp_cache.tgz -C /tmp/warpcache
-# (or, recompressed with xz to fit beside the bundle's last part, in the job's call: docs/wbc.md, "Recompressed here with xz").
+# (or, recompressed with xz to fit beside the bundle's last part, in the job's call: docs/wbc.md, "Recompressed
+# here with xz").
 WARP_CACHE = Path(os.environ.setdefault("WARP_CACHE_PATH", "/tmp/warpcache"))
 RETURNED_FILE_MAX_B = 16 * 2**20
 
