@@ -230,7 +230,8 @@ if __name__ == "__main__":
     m = sub.add_parser("main")
     m.add_argument("--budget-s", type=float, default=520.0, help="the whole job, bench and eval included")
     m.add_argument("--reserve-s", type=float, default=60.0, help="kept for export, eval and packing")
-    m.add_argument("--iterations", type=int, default=3000)
+    m.add_argument("--iterations", type=int, default=3000,
+                   help="PPO iterations in this call (a resumed run: this many more than its checkpoint)")
     m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/NAME from its last checkpoint")
     m.add_argument("--resume-from", help="a NAME.tgz of an earlier call (carried from another machine): continue it")
     m.add_argument("--no-bench", dest="bench", action="store_false")

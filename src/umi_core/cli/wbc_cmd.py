@@ -23,7 +23,7 @@ def train(
     trajectories: Annotated[Path, typer.Option("--trajectories", "-t", help="trajectory set (.npz, umi traj)")],
     out: Annotated[Path, typer.Option("--out", "-o", help="run directory")] = Path("runs/wbc"),
     variant: Annotated[str, typer.Option(help=f"one of {', '.join(VARIANTS)} (paper Table 1)")] = "ours",
-    iterations: Annotated[int, typer.Option(min=1, help="PPO iterations")] = 1500,
+    iterations: Annotated[int, typer.Option(min=1, help="PPO iterations (with --resume: this many more)")] = 1500,
     envs: Annotated[int, typer.Option(min=1, help="parallel environments")] = 4096,
     device: Annotated[str, typer.Option(help="cuda:0 or cpu")] = "cuda:0",
     steps_per_env: Annotated[int, typer.Option(min=1, help="rollout length per iteration")] = 24,
