@@ -14,6 +14,8 @@ from umi_core.launcher import terminate_child
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO_ROOT = TESTS_DIR.parent
+# The `umi` console script, without depending on it being installed.
+UMI_CLI = [sys.executable, "-c", "from umi_core.cli import main; main()"]
 
 
 def free_port() -> int:
@@ -106,11 +108,15 @@ def child_env(**extra: str) -> dict[str, str]:
     return env
 
 
+def fixtures_pythonpath() -> str:
+    """This process's PYTHONPATH (e.g. another tree's umi_core) with tests/ after it: for the services defined in
+    tests/ (runtime_fixtures, slow_import_fixture, svc_fixtures)."""
+    return os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(TESTS_DIR)) if p)
+
+
 def fixtures_env(**extra: str) -> dict[str, str]:
-    """child_env with tests/ on PYTHONPATH, after any PYTHONPATH given (e.g. another tree's umi_core): for the
-    services defined in tests/ (runtime_fixtures, slow_import_fixture)."""
-    path = os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(TESTS_DIR)) if p)
-    return child_env(PYTHONPATH=path, **extra)
+    """child_env with tests/ on PYTHONPATH (fixtures_pythonpath)."""
+    return child_env(PYTHONPATH=fixtures_pythonpath(), **extra)
 
 
 def start_peer(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
@@ -152,7 +158,7 @@ def wait_for(predicate, timeout_s: float, interval_s: float = 0.02, what: str = 
 
 
 def umi_cli(*args: str, env: dict[str, str] | None = None, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", "from umi_core.cli import main; main()", *args],
+    return subprocess.run([*UMI_CLI, *args],
                           capture_output=True, text=True, env=env or child_env(), timeout=timeout_s)
 
 

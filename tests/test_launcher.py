@@ -20,20 +20,12 @@ from pathlib import Path
 
 import pytest
 import yaml
+from helpers import REPO_ROOT, UMI_CLI, fixtures_pythonpath, free_port
 
 from umi_core import launcher
 from umi_core.launcher import pid_alive
 
-TESTS_DIR = Path(__file__).resolve().parent
-# The `umi` console script, without depending on it being installed.
-UMI = [sys.executable, "-c", "from umi_core.cli import main; main()"]
 POLL_TIMEOUT_S = 30.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for(predicate, what: str, timeout_s: float = POLL_TIMEOUT_S, period_s: float = 0.1):
@@ -77,7 +69,7 @@ TWO_TICKERS = {
 def env(tmp_path, monkeypatch):
     """Environment of the `umi` subprocesses (and of this process, for launcher calls); stops leftovers."""
     monkeypatch.setenv(launcher.STATE_DIR_ENV, str(tmp_path / "state"))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]))
+    monkeypatch.setenv("PYTHONPATH", fixtures_pythonpath())
     for var in ("UMI_COMPOSE", "UMI_CONNECT", "UMI_NETEM", "NO_COLOR"):
         monkeypatch.delenv(var, raising=False)
     yield dict(os.environ)
@@ -86,7 +78,7 @@ def env(tmp_path, monkeypatch):
 
 def umi(*args: str, env: dict, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [*UMI, *map(str, args)], env=env, capture_output=True, text=True, timeout=timeout_s, check=False
+        [*UMI_CLI, *map(str, args)], env=env, capture_output=True, text=True, timeout=timeout_s, check=False
     )
 
 
@@ -223,7 +215,7 @@ def test_foreground_ctrl_c_stops_children_in_reverse_order(tmp_path, env):
     compose = write_compose(tmp_path, "fg", services)
     # Its own session, like a shell's foreground job: a "terminal Ctrl-C" is SIGINT to that whole group.
     proc = subprocess.Popen(
-        [*UMI, "up", str(compose), "--netem", "umi/*/joints/command delay=1ms"],
+        [*UMI_CLI, "up", str(compose), "--netem", "umi/*/joints/command delay=1ms"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -361,9 +353,9 @@ def test_demo_runs_a_composition_and_stops_it(tmp_path, env):
 def test_demo_without_a_compose_file_is_the_checkouts_sim_composition(tmp_path, env):
     """`umi demo [--json]` is `make demo`: with no argument it takes this checkout's compose/sim.yaml, also from
     another folder (an override naming no service of it stops it at loading, before anything starts)."""
-    r = subprocess.run([*UMI, "demo", "--set", "nosuch.x=1", "--json"], capture_output=True, text=True, timeout=60,
+    r = subprocess.run([*UMI_CLI, "demo", "--set", "nosuch.x=1", "--json"], capture_output=True, text=True, timeout=60,
                        env=env, cwd=tmp_path)
-    sim_yaml = Path(__file__).resolve().parents[1] / "compose" / "sim.yaml"
+    sim_yaml = REPO_ROOT / "compose" / "sim.yaml"
     assert r.returncode == 2 and f"{sim_yaml} has no such service" in r.stderr, r.stderr
 
 
