@@ -21,8 +21,10 @@
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1" directional="true" diffuse="0.7 0.7 0.7"/>
     <geom name="floor" type="plane" size="0 0 0.05" material="floor" contype="1" conaffinity="2" condim="3"/>
-    <!-- Something for the wrist camera to look at: a table with a cup, 0.6 m ahead of the robot. -->
-    <body name="table" pos="0.75 0 0">
+    <!-- Something for the wrist camera to look at: a table with a cup, its near edge 0.75 m ahead of the robot's
+         start. Not nearer: a toss's targets reach ~0.75 m forward, and a controller that steps into one took its
+         head into the edge of the table at 0.5 m (docs/wbc.md, "The default"). -->
+    <body name="table" pos="1.0 0 0">
       <geom name="table_top" type="box" size="0.25 0.35 0.01" pos="0 0 0.3" rgba="0.55 0.4 0.25 1" contype="1" conaffinity="2"/>
       <geom name="table_leg" type="box" size="0.03 0.03 0.145" pos="0 0 0.145" rgba="0.45 0.3 0.2 1" contype="1" conaffinity="2"/>
       <geom name="cup" type="cylinder" size="0.035 0.05" pos="-0.1 0.05 0.36" rgba="0.85 0.15 0.15 1" contype="1" conaffinity="2"/>
