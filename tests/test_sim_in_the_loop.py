@@ -19,11 +19,12 @@ import numpy as np
 import pytest
 import yaml
 from helpers import accepted_trajectories
+from mcap_protobuf.writer import Writer
 
-from umi_core import launcher
+from umi_core import launcher, msgs
 from umi_traj.generators import generate
 from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
-from umi_wbc.simloop import FALLEN_TRUNK_HEIGHT_M, isolated_copy, run_episode
+from umi_wbc.simloop import FALLEN_TRUNK_HEIGHT_M, isolated_copy, run_episode, score_recording
 from umi_wbc.train.eval import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,6 +65,26 @@ def _recording_complete(s: dict) -> None:
     assert s["messages"]["sim/truth"] >= 0.9 * 200.0 * s["tracked_s"], s["messages"]
 
 
+@pytest.mark.parametrize(("contacts", "trunk_z_m", "why"), [
+    (["base"], 0.26, "base touched something (the trunk at 0.26 m)"),
+    ([], 0.10, f"the trunk at 0.10 m, below {FALLEN_TRUNK_HEIGHT_M} m"),
+    (["link6"], 0.28, None),  # the gripper may touch things
+])
+def test_a_recording_says_why_the_robot_counts_as_fallen(tmp_path, contacts, trunk_z_m, why):
+    """The score names the rule that ended an episode: a head touching a table is not a fall to the floor."""
+    path = tmp_path / "truth.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        for k, (z, touching) in enumerate([(0.28, []), (trunk_z_m, contacts), (0.28, [])]):
+            m = msgs.SimTruth(sim_time_s=0.005 * k, non_foot_contacts=touching)
+            m.header.stamp_ns = 1_000_000_000 + 5_000_000 * k
+            m.base_in_world.position_m.z = z
+            w.write_message("umi/r1/sim/truth", m, log_time=m.header.stamp_ns, publish_time=m.header.stamp_ns)
+        w.finish()
+    s = score_recording(path, "r1").summary
+    assert s["fell"] is (why is not None) and s["fell_why"] == why
+
+
 @pytest.mark.parametrize("kind", ["toss", "pick"])
 def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path, offline_eval, kind):
     ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=TRACK_S + 60.0, overrides=[
@@ -71,7 +92,7 @@ def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path
     s = ep.summary
     assert s["tracking_started"] and s["policy_done"], s["events"]
     assert s["crashed"] == [], s["crashed"]
-    assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the {kind}"
+    assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the {kind}: {s['fell_why']}"
     assert s["tracked_s"] >= TRACK_S - 0.5
     _recording_complete(s)
     # The WBC's part of the control path (state stamped -> command sent, from the recording) is a part of it.
@@ -95,7 +116,7 @@ def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path, offline_
                                                "odom.sim.latency_s=0"])
     s = ep.summary
     assert s["tracking_started"] and s["policy_done"] and s["crashed"] == [], (s["events"], s["crashed"])
-    assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the toss"
+    assert not s["fell"], f"fell {s['fell_at_s']:.1f} s into the toss: {s['fell_why']}"
     assert s["tracked_s"] >= TRACK_S - 0.5
     # Every step compensated (its poses are ~75 ms old, the controller's 10): none declined (the status is 1 Hz).
     assert wbc["poses_compensated"] >= 0.8 * 50.0 * s["tracked_s"] and wbc["poses_not_compensated"] == 0, wbc

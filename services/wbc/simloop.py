@@ -104,7 +104,7 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
     buffer = TrajectoryBuffer(smoothing_s)
     first_target_s = None
     rows: list[tuple] = []
-    fell_at_s = None
+    fell_at_s = fell_why = None
     i = 0
     for m in truth:
         t_ns = m.header.stamp_ns
@@ -120,8 +120,12 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
             i += 1
         t_s = t_ns * 1e-9
         bad = [b for b in m.non_foot_contacts if b not in ALLOWED_CONTACT_BODIES]
-        if fell_at_s is None and (bad or m.base_in_world.position_m.z < FALLEN_TRUNK_HEIGHT_M):
+        trunk_z = m.base_in_world.position_m.z
+        if fell_at_s is None and (bad or trunk_z < FALLEN_TRUNK_HEIGHT_M):
             fell_at_s = t_s
+            # Which rule ended it: a touch of an upright robot (its head on a table) is not a fall to the floor.
+            fell_why = (f"{', '.join(bad)} touched something (the trunk at {trunk_z:.2f} m)" if bad else
+                        f"the trunk at {trunk_z:.2f} m, below {FALLEN_TRUNK_HEIGHT_M} m")
         if buffer.empty or first_target_s is None or not first_target_s <= t_s <= buffer.end_s:
             continue
         pos, quat, _ = buffer.sample(t_s)
@@ -129,7 +133,7 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
         actual_q = np.array(_quat(m.tcp_in_world.orientation))
         rows.append((t_s, *pos, *actual_p, float(np.linalg.norm(actual_p - pos)), float(quat_angle(quat, actual_q))))
     summary: dict = {"recording": str(path), "truncated": truncated[0], "messages": counts,
-                     "fell": fell_at_s is not None, "tracked_s": 0.0}
+                     "fell": fell_at_s is not None, "fell_why": fell_why, "tracked_s": 0.0}
     if wbc_side_ms:
         summary["wbc_side_p50_ms"], summary["wbc_side_p99_ms"] = (float(v) for v in np.percentile(wbc_side_ms,
                                                                                                   [50, 99]))

@@ -38,7 +38,7 @@ def _ok(s: dict[str, Any]) -> tuple[bool, list[str]]:
     if not s.get("policy_done"):
         problems.append("the policy did not finish")
     if s.get("fell"):
-        problems.append(f"the robot fell ({s.get('fell_at_s', 0):.1f} s into the trajectory)")
+        problems.append(f"the robot fell ({s.get('fell_at_s', 0):.1f} s into the trajectory: {s.get('fell_why')})")
     if s.get("crashed"):
         problems.append(f"crashed: {', '.join(s['crashed'])}")
     empty = [k for k, n in s.get("messages", {}).items() if n == 0]
@@ -79,7 +79,7 @@ def print_episode(s: dict[str, Any]) -> None:
     t = Table("tracking", "", box=box.SIMPLE, title="sim-in-the-loop episode")
     t.add_row("position error", f"{s['pos_err_cm']:.2f} cm (p95 {s.get('pos_err_p95_cm', float('nan')):.2f})")
     t.add_row("orientation error", f"{s['orn_err_deg']:.2f} deg")
-    t.add_row("fell", str(s["fell"]))
+    t.add_row("fell", f"True: {s['fell_why']}" if s["fell"] else "False")
     t.add_row("tracked", f"{s['tracked_s']:.1f} s of {s['duration_s']:.1f} s up")
     t.add_row("control path (state -> command at the sim)", f"p50 {s['control_path_p50_ms']:.2f} ms, "
               f"p99 {s['control_path_p99_ms']:.2f} ms")
