@@ -15,29 +15,16 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
 import yaml
-from helpers import REPO_ROOT, UMI_CLI, fixtures_pythonpath, free_port
+from helpers import REPO_ROOT, UMI_CLI, fixtures_pythonpath, free_port, wait_for
 
 from umi_core import launcher
 from umi_core.launcher import pid_alive
 
-POLL_TIMEOUT_S = 30.0
-
-
-def wait_for(predicate, what: str, timeout_s: float = POLL_TIMEOUT_S, period_s: float = 0.1):
-    """Poll until ``predicate()`` returns something truthy (returned); fail naming ``what`` otherwise."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(period_s)
+POLL_TIMEOUT_S, POLL_PERIOD_S = 30.0, 0.1  # helpers.wait_for: `umi status` is a subprocess per poll
 
 
 def write_compose(directory: Path, name: str, services: dict, *, router: bool = True) -> Path:
@@ -167,14 +154,15 @@ def test_up_detached_status_restart_down(tmp_path, env):
 
     rows = wait_for(
         lambda: healthy(status_rows(compose, env), {"alpha": 50.0, "beta": 20.0}),
-        "alpha and beta RUNNING near their target rates in `umi status --json`",
+        POLL_TIMEOUT_S, POLL_PERIOD_S, what="alpha and beta RUNNING near their target rates in `umi status --json`",
     )
     assert rows["alpha"]["pid"] == pids["alpha"] and rows["beta"]["pid"] == pids["beta"]
     assert rows["alpha"]["robot"] == "r-lifecycle" and rows["alpha"]["host"] == "local"
 
     logs = launcher.composition_dir("lifecycle") / "logs"
     supervisor_log = launcher.composition_dir("lifecycle") / "supervisor.log"
-    wait_for(lambda: "ticker alpha up" in (logs / "alpha.log").read_text(), "alpha's log file")
+    wait_for(lambda: "ticker alpha up" in (logs / "alpha.log").read_text(), POLL_TIMEOUT_S, POLL_PERIOD_S,
+             what="alpha's log file")
     assert "listening on" in (logs / "router.log").read_text()
     # Every child line in the supervisor's output carries the child's name, padded to the longest name.
     assert re.search(r"^alpha  \| .*ticker alpha up", supervisor_log.read_text(), re.MULTILINE)
@@ -183,7 +171,8 @@ def test_up_detached_status_restart_down(tmp_path, env):
     # kill -9 one service: the supervisor brings it back (a new pid, live again) and says so.
     os.kill(pids["beta"], signal.SIGKILL)
     new_beta = wait_for(
-        lambda: (p := child_pids("lifecycle")["beta"]) != pids["beta"] and p, "a new pid for beta"
+        lambda: (p := child_pids("lifecycle")["beta"]) != pids["beta"] and p, POLL_TIMEOUT_S, POLL_PERIOD_S,
+        what="a new pid for beta",
     )
     rows = wait_for(
         lambda: (
@@ -191,7 +180,7 @@ def test_up_detached_status_restart_down(tmp_path, env):
             and r["beta"]["pid"] == new_beta
             and r
         ),
-        "the restarted beta in `umi status`",
+        POLL_TIMEOUT_S, POLL_PERIOD_S, what="the restarted beta in `umi status`",
     )
     assert rows["alpha"]["pid"] == pids["alpha"]  # the others are left alone
     restart_line = f"beta (pid {pids['beta']}) was killed by SIGKILL"
@@ -258,8 +247,7 @@ def test_sigkill_of_the_supervisor_takes_its_children_down(tmp_path, env):
     os.kill(supervisor_pid, signal.SIGKILL)
     wait_for(
         lambda: not any(pid_alive(p) for p in pids.values()),
-        "the children to die with their supervisor",
-        timeout_s=15.0,
+        15.0, POLL_PERIOD_S, what="the children to die with their supervisor",
     )
     assert leftovers(compose) == []
     # `umi down` notices the supervisor is gone and clears the stale state.
