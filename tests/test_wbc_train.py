@@ -12,7 +12,7 @@ from umi_robots import load_spec
 from umi_traj.generators import generate
 from umi_wbc.controller import load_controller
 from umi_wbc.obs import LayoutMismatch
-from umi_wbc.train.config import env_config
+from umi_wbc.train.config import Curriculum, curriculum_from_text, env_config
 from umi_wbc.train.env import WbcEnv
 
 SPEC = load_spec()
@@ -127,7 +127,7 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     from umi_wbc.train.train import train
 
     train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
-          entropy_coef=0.0, init_std=0.3)
+          entropy_coef=0.0, init_std=0.3, curriculum=curriculum_from_text("2:100,0.5:1,0.002:0.09", "8:100"))
     ppo = json.loads((tmp_path / "run" / "config.json").read_text())["ppo"]
     assert ppo["algorithm"]["entropy_coef"] == 0.0
     assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
@@ -136,9 +136,26 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     # A chunk resumed without the knobs keeps them (config.json is rewritten with what ran).
     train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
           resume=tmp_path / "run" / "model_0.pt")
-    ppo = json.loads((tmp_path / "run" / "config.json").read_text())["ppo"]
-    assert ppo["algorithm"]["entropy_coef"] == 0.0
-    assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["ppo"]["algorithm"]["entropy_coef"] == 0.0
+    assert config["ppo"]["actor"]["distribution_cfg"]["init_std"] == 0.3
+    cur = config["env"]["curriculum"]
+    assert cur["pos_sigmas_m2"] == [2.0, 0.5, 0.002] and cur["pos_thresholds_m"] == [100.0, 1.0, 0.09]
+    assert cur["orn_sigmas_rad"] == [8.0] and cur["orn_thresholds_rad"] == [100.0]
+
+
+def test_curriculum_levels_come_from_text_and_a_shorter_one_keeps_a_resumed_level_in_range(env):
+    cur = curriculum_from_text(None, "4:100,1:0.5")
+    assert cur.orn_sigmas_rad == (4.0, 1.0) and cur.orn_thresholds_rad == (100.0, 0.5)
+    assert cur.pos_sigmas_m2 == Curriculum().pos_sigmas_m2  # the axis not given keeps the facts' levels
+    assert curriculum_from_text(None, None) is None
+    for bad in ("2:100,1", "2:100,x:1", "0:100", "2:-1", ""):
+        with pytest.raises(ValueError, match="--pos-curriculum .*SIGMA:BELOW"):
+            curriculum_from_text(bad, None)
+    # A checkpoint at level 6 of the facts' 7 position levels, resumed with 7 (the env's): it stays at 6; past
+    # the end of the orientation's 5 levels: their last.
+    env.set_curriculum_state({"sigma_level": [6, 9], "err_ema": [0.08, 0.16]})
+    assert env.sigma_level == [6, 4]
 
 
 def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_path):

@@ -87,13 +87,18 @@ def last_checkpoint(run: Path) -> Path:
 
 def unpack_run(tgz: str, run: Path) -> None:
     """A machine can be taken back mid-call: a run's tgz from an earlier call (pack_run), carried to a fresh
-    machine, continues there."""
+    machine, continues there, under this run's name (a run of other knobs may branch off another's tgz)."""
     with tarfile.open(tgz) as tar:
         names = {m.name.split("/", 1)[0] for m in tar.getmembers()}
-        if names != {run.name}:
-            sys.exit(f"{tgz} holds {sorted(names)}, not the run {run.name!r}")
-        tar.extractall(WORK, filter="data")
-    log(f"unpacked {tgz} into {run}")
+        if len(names) != 1:
+            sys.exit(f"{tgz} holds {sorted(names)}: a run's tgz (pack_run) holds one folder")
+
+        def renamed(member: tarfile.TarInfo, path: str) -> tarfile.TarInfo | None:
+            rest = member.name.split("/", 1)[1:]
+            return tarfile.data_filter(member.replace(name="/".join([run.name, *rest])), path)
+
+        tar.extractall(WORK, filter=renamed)
+    log(f"unpacked {tgz} ({names.pop()}) into {run}")
 
 
 def env_bench(envs: int, timeout_s: float) -> dict:
@@ -143,6 +148,7 @@ def train_and_eval(
         init_std=ARGS.init_std,
         pose_latency_range_s=ARGS.pose_latency_range_s,
         step_graphs=ARGS.step_graphs,
+        curriculum=ARGS.curriculum,
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -175,7 +181,8 @@ def main(args) -> None:
     left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
     results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
     results["knobs"] = {"envs": args.envs, "entropy_coef": args.entropy_coef, "init_std": args.init_std,
-                        "pose_latency_ms": args.pose_latency_ms, "step_graphs": args.step_graphs}
+                        "pose_latency_ms": args.pose_latency_ms, "step_graphs": args.step_graphs,
+                        "pos_curriculum": args.pos_curriculum, "orn_curriculum": args.orn_curriculum}
     pack_run(run, args.name)
     (OUT / ("main.json" if args.name == "ours" else f"main_{args.name}.json")).write_text(json.dumps(results, indent=1))
 
@@ -259,13 +266,16 @@ if __name__ == "__main__":
                        help=f"starting action noise std (default: the facts' {FACTS_INIT_STD})")
         q.add_argument("--pose-latency-ms", help="LO,HI: pose latency per episode in training (default: fixed 10)")
         q.add_argument("--step-graphs", action="store_true", help="the env's torch phases as CUDA graphs")
+        q.add_argument("--pos-curriculum", help="SIGMA:BELOW,...: position sigma levels (default: the facts')")
+        q.add_argument("--orn-curriculum", help="SIGMA:BELOW,...: orientation sigma levels (default: the facts')")
     args = ARGS = p.parse_args()
     # Checked before anything runs: a bad range found at training time would have spent the bench and the data.
-    from umi_wbc.train.config import pose_latency_range_from_ms
+    from umi_wbc.train.config import curriculum_from_text, pose_latency_range_from_ms
 
     try:
         args.pose_latency_range_s = None if args.pose_latency_ms is None else pose_latency_range_from_ms(
             args.pose_latency_ms)
+        args.curriculum = curriculum_from_text(args.pos_curriculum, args.orn_curriculum)
     except ValueError as exc:
         p.error(str(exc))
     if args.job == "ablate" and args.resume_from and "," in args.variants:

@@ -87,6 +87,33 @@ def pose_latency_range_from_ms(text: str) -> tuple[float, float]:
     return lo / 1000.0, hi / 1000.0
 
 
+def curriculum_levels_from_text(text: str, option: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """"SIGMA:BELOW,..." (the `--pos-curriculum` / `--orn-curriculum` of `umi wbc train` and
+    tools/device/wbc_job.py: each level's sigma, entered when the error EMA is below BELOW) -> (sigmas,
+    thresholds) for Curriculum; ValueError with one sentence saying what to give."""
+    try:
+        pairs = [tuple(float(v) for v in level.split(":")) for level in text.split(",")]
+        ok = all(len(pair) == 2 and pair[0] > 0.0 and pair[1] > 0.0 for pair in pairs)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{option} {text!r}: give SIGMA:BELOW levels separated by commas, both positive, e.g. "
+                         "2:100,1:1,0.5:0.8 (the first is where training starts)")
+    return tuple(p[0] for p in pairs), tuple(p[1] for p in pairs)
+
+
+def curriculum_from_text(pos: str | None, orn: str | None) -> Curriculum | None:
+    """The facts' curriculum with the levels of either axis replaced (None: neither given)."""
+    if pos is None and orn is None:
+        return None
+    cur = Curriculum()
+    if pos is not None:
+        cur.pos_sigmas_m2, cur.pos_thresholds_m = curriculum_levels_from_text(pos, "--pos-curriculum")
+    if orn is not None:
+        cur.orn_sigmas_rad, cur.orn_thresholds_rad = curriculum_levels_from_text(orn, "--orn-curriculum")
+    return cur
+
+
 def _paper_target_times_s() -> tuple[float, ...]:
     # Imported when a config is made, not with this module: the observation builder imports torch, and every `umi`
     # command (the CLI names the PPO defaults below in its help) would pay for it (~1.6 s of CPU on 2 cores).

@@ -516,7 +516,9 @@ class WbcEnv(VecEnv):
         return {"sigma_level": self.sigma_level, "err_ema": self.err_ema.tolist()}
 
     def set_curriculum_state(self, state: dict) -> None:
-        self._sigma_level.copy_(torch.tensor([int(v) for v in state["sigma_level"]], dtype=torch.long))
+        # A run resumed with fewer levels than it reached (--pos-curriculum) goes on at the last of them.
+        levels = [min(int(v), len(s) - 1) for v, s in zip(state["sigma_level"], self._sigmas, strict=True)]
+        self._sigma_level.copy_(torch.tensor(levels, dtype=torch.long))
         self.err_ema.copy_(torch.tensor(state["err_ema"], dtype=torch.float32))
 
     def curriculum_tensors(self) -> tuple[torch.Tensor, torch.Tensor]:

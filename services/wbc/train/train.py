@@ -17,7 +17,7 @@ import torch
 from umi_traj.trajset import TrajectorySet
 from umi_wbc.controller import controller_metadata
 from umi_wbc.train import dist
-from umi_wbc.train.config import env_config, ppo_config
+from umi_wbc.train.config import Curriculum, env_config, ppo_config
 from umi_wbc.train.env import WbcEnv
 from umi_wbc.train.variants import Variant
 
@@ -40,10 +40,13 @@ def _runner_class():
 
 
 def make_env(trajectories: str | Path, variant: Variant, num_envs: int, device: str, seed: int = 0,
-             pose_latency_range_s: tuple[float, float] | None = None, **env_overrides) -> WbcEnv:
+             pose_latency_range_s: tuple[float, float] | None = None, curriculum: Curriculum | None = None,
+             **env_overrides) -> WbcEnv:
     packed = TrajectorySet.load(trajectories).pack_torch(device)
     cfg = env_config(variant, num_envs=num_envs, seed=seed, **env_overrides)
     cfg.randomisation.pose_latency_range_s = pose_latency_range_s
+    if curriculum is not None:
+        cfg.curriculum = curriculum
     return WbcEnv(cfg, packed, device=device)
 
 
@@ -158,12 +161,12 @@ def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
 
 
 def _recorded_knobs(resume: Path, entropy_coef: float | None, init_std: float | None,
-                    pose_latency_range_s: tuple[float, float] | None):
+                    pose_latency_range_s: tuple[float, float] | None, curriculum: Curriculum | None):
     """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
     again: a chunk continued without repeating --entropy-coef would otherwise go on with the default."""
     path = resume.parent / "config.json"
     if not path.exists():
-        return entropy_coef, init_std, pose_latency_range_s
+        return entropy_coef, init_std, pose_latency_range_s, curriculum
     cfg = json.loads(path.read_text())
     if entropy_coef is None:
         entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
@@ -172,14 +175,18 @@ def _recorded_knobs(resume: Path, entropy_coef: float | None, init_std: float | 
     if pose_latency_range_s is None:
         recorded = cfg["env"]["randomisation"].get("pose_latency_range_s")
         pose_latency_range_s = None if recorded is None else tuple(recorded)
-    return entropy_coef, init_std, pose_latency_range_s
+    if curriculum is None:
+        curriculum = Curriculum(**{k: tuple(v) if isinstance(v, list) else v
+                                   for k, v in cfg["env"]["curriculum"].items()})
+    return entropy_coef, init_std, pose_latency_range_s, curriculum
 
 
 def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "ours", iterations: int = 1500,
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
           progress=None, entropy_coef: float | None = None, init_std: float | None = None,
-          pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False) -> dict:
+          pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False,
+          curriculum: Curriculum | None = None) -> dict:
     """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
@@ -187,17 +194,19 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     entropy_coef / init_std: None keeps ppo_config's (the facts') values, or a resumed run's (its config.json
     records what ran).
     pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms).
-    step_graphs: the env's torch phases as CUDA graphs (WbcEnv.capture_step_graphs; CUDA only)."""
+    step_graphs: the env's torch phases as CUDA graphs (WbcEnv.capture_step_graphs; CUDA only).
+    curriculum: the sigma levels (None: the facts', or a resumed run's; a resumed run at a level past the end of
+    shorter ones goes on at their last)."""
     rank = dist.current()
     device = dist.rank_device(device, rank)
     dist.init(device, rank)
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
     if resume is not None:
-        entropy_coef, init_std, pose_latency_range_s = _recorded_knobs(Path(resume), entropy_coef, init_std,
-                                                                       pose_latency_range_s)
+        entropy_coef, init_std, pose_latency_range_s, curriculum = _recorded_knobs(
+            Path(resume), entropy_coef, init_std, pose_latency_range_s, curriculum)
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
-                   pose_latency_range_s=pose_latency_range_s)
+                   pose_latency_range_s=pose_latency_range_s, curriculum=curriculum)
     if step_graphs:
         env.capture_step_graphs()
     knobs = {k: v for k, v in (("entropy_coef", entropy_coef), ("init_std", init_std)) if v is not None}

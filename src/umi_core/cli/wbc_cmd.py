@@ -11,7 +11,7 @@ import typer
 
 from umi_core.cli import app
 from umi_core.cli.common import JsonOpt, console, fail
-from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD, pose_latency_range_from_ms
+from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD, curriculum_from_text, pose_latency_range_from_ms
 from umi_wbc.train.variants import VARIANTS
 
 wbc_app = typer.Typer(help="The whole-body controller: training and export.", no_args_is_help=True)
@@ -40,6 +40,11 @@ def train(
     pose_latency_ms: Annotated[str | None, typer.Option(help="LO,HI: each episode's pose latency drawn from "
                                                              "this range, ms (default: the facts' fixed 10)")]
     = None,
+    pos_curriculum: Annotated[str | None, typer.Option(help="SIGMA:BELOW,...: the position sigma levels (m^2), "
+                                                            "each entered when the error EMA (m) is below BELOW "
+                                                            "(default: the facts')")] = None,
+    orn_curriculum: Annotated[str | None, typer.Option(help="SIGMA:BELOW,...: the orientation sigma levels (rad; "
+                                                            "default: the facts')")] = None,
     step_graphs: Annotated[bool, typer.Option("--step-graphs", help="the env's torch work as CUDA graphs (CUDA "
                                                                     "only; docs/wbc.md)")] = False,
     as_json: JsonOpt = False,
@@ -54,6 +59,7 @@ def train(
         fail(f"--step-graphs are CUDA graphs: use a --device cuda:N, or leave them off on {device}")
     try:
         pose_latency_range_s = None if pose_latency_ms is None else pose_latency_range_from_ms(pose_latency_ms)
+        curriculum = curriculum_from_text(pos_curriculum, orn_curriculum)
     except ValueError as exc:
         fail(str(exc))
     try:
@@ -90,7 +96,8 @@ def train(
                                device=device, seed=seed, resume=resume, num_steps_per_env=steps_per_env,
                                max_wall_s=None if minutes is None else minutes * 60.0,
                                progress=progress, entropy_coef=entropy_coef, init_std=init_std,
-                               pose_latency_range_s=pose_latency_range_s, step_graphs=step_graphs)
+                               pose_latency_range_s=pose_latency_range_s, step_graphs=step_graphs,
+                               curriculum=curriculum)
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if not rank.main:
