@@ -106,6 +106,10 @@ def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
     resumed = train(toss_file, tmp_path / "resumed", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
                     resume=out / "model_1.pt")
     assert resumed["iterations"] == 3 and resumed["sigma_level"] >= saved["sigma_level"]
+    # The controller of a run trained in chunks records the training time of all of them.
+    assert resumed["total_wall_s"] == pytest.approx(result["wall_s"] + resumed["wall_s"])
+    meta = json.loads((tmp_path / "resumed" / "controller.json").read_text())
+    assert meta["train_wall_s"] == pytest.approx(resumed["total_wall_s"])
     controller = load_controller(out, SPEC)
     assert controller.layout.dim == 132
     action = controller.act(torch.zeros(1, 132))

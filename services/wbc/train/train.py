@@ -181,6 +181,18 @@ def _recorded_knobs(resume: Path, entropy_coef: float | None, init_std: float | 
     return entropy_coef, init_std, pose_latency_range_s, curriculum
 
 
+def _earlier_wall_s(resume: str | Path | None) -> float | None:
+    """The training time of the chunks before a resumed one (their train_result.json beside the checkpoint), so
+    that a controller trained in chunks records the whole of it; 0 for a new run, None where it was not recorded."""
+    if resume is None:
+        return 0.0
+    path = Path(resume).parent / "train_result.json"
+    if not path.exists():
+        return None
+    earlier = json.loads(path.read_text())
+    return earlier.get("total_wall_s", earlier.get("wall_s"))
+
+
 def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "ours", iterations: int = 1500,
           num_envs: int = 4096, device: str = "cuda:0", seed: int = 0, resume: str | Path | None = None,
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
@@ -241,6 +253,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     if log.file is not None:
         log.file.close()
     wall_s = time.perf_counter() - t0
+    earlier_wall_s = _earlier_wall_s(resume)
+    total_wall_s = None if earlier_wall_s is None else earlier_wall_s + wall_s
     digests = dist.compare_weights([runner.alg.actor, runner.alg.critic], rank)
     total_iterations = runner.current_learning_iteration
     steps_per_iteration = num_steps_per_env * local_envs * rank.world_size
@@ -248,7 +262,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     # with); the rates: this process's iterations.
     env_steps, this_run_steps = total_iterations * steps_per_iteration, done * steps_per_iteration
     result = {"out_dir": str(out_dir), "variant": variant, "iterations": total_iterations, "this_run_iterations": done,
-              "wall_s": wall_s, "env_steps": env_steps, "this_run_env_steps": this_run_steps,
+              "wall_s": wall_s, "total_wall_s": total_wall_s, "env_steps": env_steps,
+              "this_run_env_steps": this_run_steps,
               "env_steps_per_s": this_run_steps / wall_s,
               "collect_env_steps_per_s": this_run_steps / max(log.collect_s, 1e-9),
               "pos_err_m": float(env.err_ema[0]), "orn_err_rad": float(env.err_ema[1]),
@@ -257,7 +272,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
               "rank_weight_digests": digests}
     if rank.main:
         export_controller(runner, env, out_dir, variant=variant, iterations=total_iterations,
-                          trajectories=str(trajectories), env_steps=env_steps, train_wall_s=wall_s,
+                          trajectories=str(trajectories), env_steps=env_steps, train_wall_s=total_wall_s,
                           resumed_from=str(resume) if resume is not None else None)
         (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
     if torch.cuda.is_available():
