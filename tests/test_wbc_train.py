@@ -415,3 +415,14 @@ def test_the_step_updates_the_envs_state_in_place(toss_file):
     assert moved == {"step_pos_err_m", "step_orn_err_rad", "step_contact_force_n", "step_target_pos_m"}, moved
     with pytest.raises(ValueError, match="step graphs are CUDA graphs"):
         env.capture_step_graphs()
+
+
+def test_training_curves_take_the_resumed_chunks_rows_of_iterations_a_killed_chunk_also_wrote(tmp_path):
+    from umi_wbc.train.curves import read_metrics
+
+    # Iterations 0-3, killed after the checkpoint at 1; resumed from it: 2 and 3 again, then 4.
+    rows = [{"it": it, "pos_err_m": err} for it, err in ((0, 0.5), (1, 0.4), (2, 0.9), (3, 0.9), (2, 0.3),
+                                                         (3, 0.2), (4, 0.1))]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert [(r["it"], r["pos_err_m"]) for r in read_metrics(tmp_path)] == [(0, 0.5), (1, 0.4), (2, 0.3), (3, 0.2),
+                                                                           (4, 0.1)]

@@ -17,7 +17,11 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: give a run directory made by `umi wbc train`")
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    # A chunk killed after its last checkpoint leaves rows of iterations that the chunk resumed from that
+    # checkpoint writes again: the later row of an iteration is the one the run went on from.
+    by_it = {r["it"]: r for r in rows}
+    return [by_it[it] for it in sorted(by_it)]
 
 
 def plot_curves(runs: dict[str, str | Path], out_png: str | Path, x: str = "it") -> Path:
