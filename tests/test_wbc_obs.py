@@ -87,6 +87,13 @@ def test_reward_terms_on_hand_made_states():
     assert terms.pose_reaching(_state(pos_err_m=torch.tensor([0.1])), 0.01, 0.5).item() == pytest.approx(math.exp(-1))
     both = _state(pos_err_m=torch.tensor([0.1]), orn_err_rad=torch.tensor([0.5]))
     assert terms.pose_reaching(both, 0.01, 0.5).item() == pytest.approx(math.exp(-2))
+    # With a coarse kernel (half of the reward, sigmas 0.05 m^2 and 1 rad): still 1 at zero error; at 10 cm,
+    # where the fine kernel at 0.002 m^2 pays exp(-5), the coarse half pays exp(-0.2).
+    coarse = {"coarse_frac": 0.5, "coarse_sigma_pos_m2": 0.05, "coarse_sigma_orn_rad": 1.0}
+    assert terms.pose_reaching(s, 0.002, 0.25, **coarse).item() == pytest.approx(1.0)
+    far = _state(pos_err_m=torch.tensor([0.1]))
+    assert terms.pose_reaching(far, 0.002, 0.25, **coarse).item() == pytest.approx(
+        0.5 * math.exp(-5) + 0.5 * math.exp(-0.2))
     lo, hi = torch.tensor(SPEC.joint_range_rad).T
     assert terms.joint_limit(s, lo, hi, 0.9).item() == 0.0
     q = s.q_rad.clone()

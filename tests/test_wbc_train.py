@@ -12,7 +12,7 @@ from umi_robots import load_spec
 from umi_traj.generators import generate
 from umi_wbc.controller import load_controller
 from umi_wbc.obs import LayoutMismatch
-from umi_wbc.train.config import Curriculum, curriculum_from_text, env_config
+from umi_wbc.train.config import Curriculum, curriculum_from_text, env_config, rewards_with
 from umi_wbc.train.env import WbcEnv
 
 SPEC = load_spec()
@@ -131,21 +131,39 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     from umi_wbc.train.train import train
 
     train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
-          entropy_coef=0.0, init_std=0.3, curriculum=curriculum_from_text("2:100,0.5:1,0.002:0.09", "8:100"))
+          entropy_coef=0.0, init_std=0.3, curriculum=curriculum_from_text("2:100,0.5:1,0.002:0.09", "8:100"),
+          reward_overrides=("root_height=-0.5", "pose_reaching.coarse_frac=0.5"))
     ppo = json.loads((tmp_path / "run" / "config.json").read_text())["ppo"]
     assert ppo["algorithm"]["entropy_coef"] == 0.0
     assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
     row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
     assert abs(row["action_std"] - 0.3) < 0.05, row["action_std"]  # the default starts at 1.0
-    # A chunk resumed without the knobs keeps them (config.json is rewritten with what ran).
+    # A chunk resumed without the knobs keeps them (config.json is rewritten with what ran); a --reward given
+    # again applies on top of the recorded table.
     train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
-          resume=tmp_path / "run" / "model_0.pt")
+          resume=tmp_path / "run" / "model_0.pt", reward_overrides=("pose_reaching.coarse_sigma_pos_m2=0.1",))
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["ppo"]["algorithm"]["entropy_coef"] == 0.0
     assert config["ppo"]["actor"]["distribution_cfg"]["init_std"] == 0.3
     cur = config["env"]["curriculum"]
     assert cur["pos_sigmas_m2"] == [2.0, 0.5, 0.002] and cur["pos_thresholds_m"] == [100.0, 1.0, 0.09]
     assert cur["orn_sigmas_rad"] == [8.0] and cur["orn_thresholds_rad"] == [100.0]
+    rewards = config["env"]["rewards"]
+    assert rewards["root_height"] == {"weight": -0.5, "params": {"target_m": 0.35}}
+    assert rewards["pose_reaching"]["params"] == {"coarse_frac": 0.5, "coarse_sigma_pos_m2": 0.1}
+    assert rewards["body_ee_alignment"]["params"]["joints"] == ["joint1", "joint5"]
+
+
+def test_reward_overrides_set_weights_and_numeric_parameters_and_bad_ones_are_refused():
+    table = rewards_with(["root_height=-0.5", "joint_limit.soft_ratio=0.8", "pose_reaching.coarse_frac=0.3"])
+    assert table["root_height"].weight == -0.5 and table["joint_limit"].params == {"soft_ratio": 0.8}
+    assert table["pose_reaching"].params == {"coarse_frac": 0.3}
+    assert rewards_with([])["root_height"].weight == -1.0  # the facts' table, a fresh copy
+    for bad, says in (("foo=1", "no reward term 'foo'"), ("root_height", "NAME=WEIGHT"), ("root_height=x", "finite"),
+                      ("root_height=nan", "finite"), ("joint_limit.lo=1", "no numeric parameter 'lo'"),
+                      ("body_ee_alignment.joints=1", "it has none")):
+        with pytest.raises(ValueError, match=says):
+            rewards_with([bad])
 
 
 def test_curriculum_levels_come_from_text_and_a_shorter_one_keeps_a_resumed_level_in_range(env):

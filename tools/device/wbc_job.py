@@ -149,6 +149,7 @@ def train_and_eval(
         pose_latency_range_s=ARGS.pose_latency_range_s,
         step_graphs=ARGS.step_graphs,
         curriculum=ARGS.curriculum,
+        reward_overrides=tuple(ARGS.reward),
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -182,7 +183,8 @@ def main(args) -> None:
     results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
     results["knobs"] = {"envs": args.envs, "entropy_coef": args.entropy_coef, "init_std": args.init_std,
                         "pose_latency_ms": args.pose_latency_ms, "step_graphs": args.step_graphs,
-                        "pos_curriculum": args.pos_curriculum, "orn_curriculum": args.orn_curriculum}
+                        "pos_curriculum": args.pos_curriculum, "orn_curriculum": args.orn_curriculum,
+                        "reward": args.reward}
     pack_run(run, args.name)
     (OUT / ("main.json" if args.name == "ours" else f"main_{args.name}.json")).write_text(json.dumps(results, indent=1))
 
@@ -268,14 +270,17 @@ if __name__ == "__main__":
         q.add_argument("--step-graphs", action="store_true", help="the env's torch phases as CUDA graphs")
         q.add_argument("--pos-curriculum", help="SIGMA:BELOW,...: position sigma levels (default: the facts')")
         q.add_argument("--orn-curriculum", help="SIGMA:BELOW,...: orientation sigma levels (default: the facts')")
+        q.add_argument("--reward", action="append", default=[],
+                       help="NAME=WEIGHT or NAME.PARAM=VALUE: a reward term's weight or parameter (repeatable)")
     args = ARGS = p.parse_args()
     # Checked before anything runs: a bad range found at training time would have spent the bench and the data.
-    from umi_wbc.train.config import curriculum_from_text, pose_latency_range_from_ms
+    from umi_wbc.train.config import curriculum_from_text, pose_latency_range_from_ms, rewards_with
 
     try:
         args.pose_latency_range_s = None if args.pose_latency_ms is None else pose_latency_range_from_ms(
             args.pose_latency_ms)
         args.curriculum = curriculum_from_text(args.pos_curriculum, args.orn_curriculum)
+        rewards_with(args.reward)
     except ValueError as exc:
         p.error(str(exc))
     if args.job == "ablate" and args.resume_from and "," in args.variants:

@@ -114,6 +114,43 @@ def curriculum_from_text(pos: str | None, orn: str | None) -> Curriculum | None:
     return cur
 
 
+def rewards_with(overrides: list[str] | tuple[str, ...], table: dict[str, RewardTerm] | None = None
+                 ) -> dict[str, RewardTerm]:
+    """The reward table (the facts', or a recorded one) with `--reward` overrides: NAME=WEIGHT sets a term's
+    weight, NAME.PARAM=VALUE one of its numeric parameters (e.g. pose_reaching.coarse_frac=0.5, whose
+    pose_reaching.coarse_sigma_pos_m2 and .coarse_sigma_orn_rad default to 0.05 and 1.0: terms.pose_reaching);
+    ValueError with one sentence saying what to give."""
+    import inspect
+
+    from umi_wbc.train import terms
+
+    table = {name: RewardTerm(t.weight, dict(t.params)) for name, t in (table or reward_table()).items()}
+    for text in overrides:
+        key, sep, value_text = text.partition("=")
+        name, _, param = key.strip().partition(".")
+        try:
+            value = float(value_text) if sep else None
+        except ValueError:
+            value = None
+        if value is None or value != value or abs(value) == float("inf"):
+            raise ValueError(f"--reward {text!r}: give NAME=WEIGHT or NAME.PARAM=VALUE with a finite number, "
+                             "e.g. root_height=-0.5")
+        if name not in table:
+            raise ValueError(f"--reward {text!r}: no reward term {name!r}; the terms are {', '.join(table)}")
+        if not param:
+            table[name].weight = value
+            continue
+        # The table's numeric parameters and the term function's keyword ones with a numeric default.
+        numeric = [p for p, v in table[name].params.items() if isinstance(v, int | float)]
+        numeric += [p for p, arg in inspect.signature(getattr(terms, name)).parameters.items()
+                    if isinstance(arg.default, int | float) and p not in numeric]
+        if param not in numeric:
+            raise ValueError(f"--reward {text!r}: {name} has no numeric parameter {param!r}; it has "
+                             f"{', '.join(numeric) or 'none'}")
+        table[name].params[param] = value
+    return table
+
+
 def _paper_target_times_s() -> tuple[float, ...]:
     # Imported when a config is made, not with this module: the observation builder imports torch, and every `umi`
     # command (the CLI names the PPO defaults below in its help) would pay for it (~1.6 s of CPU on 2 cores).

@@ -349,7 +349,7 @@ class WbcEnv(VecEnv):
         sigma_pos = torch.take(self._sigmas[0], self._sigma_level[0])
         sigma_orn = torch.take(self._sigmas[1], self._sigma_level[1])
         values = {
-            "pose_reaching": terms.pose_reaching(state, sigma_pos, sigma_orn),
+            "pose_reaching": terms.pose_reaching(state, sigma_pos, sigma_orn, **cfg.rewards["pose_reaching"].params),
             "joint_limit": terms.joint_limit(state, self.q_lo, self.q_hi, **cfg.rewards["joint_limit"].params),
             "joint_acc": terms.joint_acc(state),
             "joint_torque": terms.joint_torque(state),

@@ -31,11 +31,19 @@ class StepState:
     policy_dt_s: float
 
 
-def pose_reaching(s: StepState, sigma_pos_m2: torch.Tensor, sigma_orn_rad: torch.Tensor) -> torch.Tensor:
+def pose_reaching(s: StepState, sigma_pos_m2: torch.Tensor, sigma_orn_rad: torch.Tensor, coarse_frac: float = 0.0,
+                  coarse_sigma_pos_m2: float = 0.05, coarse_sigma_orn_rad: float = 1.0) -> torch.Tensor:
     # The official code's form exp(-e_pos^2 / s_pos) * exp(-e_orn / s_orn), not the paper's exp(-(e_pos / s_pos +
     # e_orn / s_orn)): the curriculum's thresholds were tuned for it. With the paper's linear position term, an
     # error of 0.39 m already sets s_pos = 0.05 and the reward vanishes (exp(-7.8)) before the policy can reach.
-    return torch.exp(-(s.pos_err_m.square() / sigma_pos_m2 + s.orn_err_rad / sigma_orn_rad))
+    fine = torch.exp(-(s.pos_err_m.square() / sigma_pos_m2 + s.orn_err_rad / sigma_orn_rad))
+    if coarse_frac == 0.0:  # the facts' single kernel
+        return fine
+    # coarse_frac of the reward from a kernel of fixed, wide sigmas: at the curriculum's last levels the fine
+    # kernel pays ~nothing for the 10 cm errors of a toss's fast part (exp(-0.1^2 / 0.002) = 0.7 %), this one
+    # keeps a gradient there. Zero error still pays the maximum, 1.
+    coarse = torch.exp(-(s.pos_err_m.square() / coarse_sigma_pos_m2 + s.orn_err_rad / coarse_sigma_orn_rad))
+    return torch.lerp(fine, coarse, coarse_frac)
 
 
 def joint_limit(s: StepState, lo: torch.Tensor, hi: torch.Tensor, soft_ratio: float) -> torch.Tensor:

@@ -17,7 +17,7 @@ import torch
 from umi_traj.trajset import TrajectorySet
 from umi_wbc.controller import controller_metadata
 from umi_wbc.train import dist
-from umi_wbc.train.config import Curriculum, env_config, ppo_config
+from umi_wbc.train.config import Curriculum, RewardTerm, env_config, ppo_config, rewards_with
 from umi_wbc.train.env import WbcEnv
 from umi_wbc.train.variants import Variant
 
@@ -41,12 +41,14 @@ def _runner_class():
 
 def make_env(trajectories: str | Path, variant: Variant, num_envs: int, device: str, seed: int = 0,
              pose_latency_range_s: tuple[float, float] | None = None, curriculum: Curriculum | None = None,
-             **env_overrides) -> WbcEnv:
+             rewards: dict[str, RewardTerm] | None = None, **env_overrides) -> WbcEnv:
     packed = TrajectorySet.load(trajectories).pack_torch(device)
     cfg = env_config(variant, num_envs=num_envs, seed=seed, **env_overrides)
     cfg.randomisation.pose_latency_range_s = pose_latency_range_s
     if curriculum is not None:
         cfg.curriculum = curriculum
+    if rewards is not None:
+        cfg.rewards = rewards
     return WbcEnv(cfg, packed, device=device)
 
 
@@ -163,10 +165,11 @@ def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
 def _recorded_knobs(resume: Path, entropy_coef: float | None, init_std: float | None,
                     pose_latency_range_s: tuple[float, float] | None, curriculum: Curriculum | None):
     """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
-    again: a chunk continued without repeating --entropy-coef would otherwise go on with the default."""
+    again: a chunk continued without repeating --entropy-coef would otherwise go on with the default. The
+    recorded reward table is returned too (None without a config.json): --reward overrides apply on top of it."""
     path = resume.parent / "config.json"
     if not path.exists():
-        return entropy_coef, init_std, pose_latency_range_s, curriculum
+        return entropy_coef, init_std, pose_latency_range_s, curriculum, None
     cfg = json.loads(path.read_text())
     if entropy_coef is None:
         entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
@@ -178,7 +181,10 @@ def _recorded_knobs(resume: Path, entropy_coef: float | None, init_std: float | 
     if curriculum is None:
         curriculum = Curriculum(**{k: tuple(v) if isinstance(v, list) else v
                                    for k, v in cfg["env"]["curriculum"].items()})
-    return entropy_coef, init_std, pose_latency_range_s, curriculum
+    rewards = {name: RewardTerm(t["weight"], {k: tuple(v) if isinstance(v, list) else v
+                                              for k, v in t["params"].items()})
+               for name, t in cfg["env"]["rewards"].items()}
+    return entropy_coef, init_std, pose_latency_range_s, curriculum, rewards
 
 
 def _earlier_wall_s(resume: str | Path | None) -> float | None:
@@ -198,7 +204,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
           progress=None, entropy_coef: float | None = None, init_std: float | None = None,
           pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False,
-          curriculum: Curriculum | None = None) -> dict:
+          curriculum: Curriculum | None = None, reward_overrides: tuple[str, ...] = ()) -> dict:
     """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
@@ -208,17 +214,20 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms).
     step_graphs: the env's torch phases as CUDA graphs (WbcEnv.capture_step_graphs; CUDA only).
     curriculum: the sigma levels (None: the facts', or a resumed run's; a resumed run at a level past the end of
-    shorter ones goes on at their last)."""
+    shorter ones goes on at their last).
+    reward_overrides: `--reward` texts (config.rewards_with) applied to the facts' table, or a resumed run's."""
     rank = dist.current()
     device = dist.rank_device(device, rank)
     dist.init(device, rank)
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
+    recorded_rewards = None
     if resume is not None:
-        entropy_coef, init_std, pose_latency_range_s, curriculum = _recorded_knobs(
+        entropy_coef, init_std, pose_latency_range_s, curriculum, recorded_rewards = _recorded_knobs(
             Path(resume), entropy_coef, init_std, pose_latency_range_s, curriculum)
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
-                   pose_latency_range_s=pose_latency_range_s, curriculum=curriculum)
+                   pose_latency_range_s=pose_latency_range_s, curriculum=curriculum,
+                   rewards=rewards_with(reward_overrides, recorded_rewards))
     if step_graphs:
         env.capture_step_graphs()
     knobs = {k: v for k, v in (("entropy_coef", entropy_coef), ("init_std", init_std)) if v is not None}

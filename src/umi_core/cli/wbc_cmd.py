@@ -11,7 +11,13 @@ import typer
 
 from umi_core.cli import app
 from umi_core.cli.common import JsonOpt, console, fail
-from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD, curriculum_from_text, pose_latency_range_from_ms
+from umi_wbc.train.config import (
+    FACTS_ENTROPY_COEF,
+    FACTS_INIT_STD,
+    curriculum_from_text,
+    pose_latency_range_from_ms,
+    rewards_with,
+)
 from umi_wbc.train.variants import VARIANTS
 
 wbc_app = typer.Typer(help="The whole-body controller: training and export.", no_args_is_help=True)
@@ -45,6 +51,8 @@ def train(
                                                             "(default: the facts')")] = None,
     orn_curriculum: Annotated[str | None, typer.Option(help="SIGMA:BELOW,...: the orientation sigma levels (rad; "
                                                             "default: the facts')")] = None,
+    reward: Annotated[list[str] | None, typer.Option(help="NAME=WEIGHT or NAME.PARAM=VALUE: one reward term's "
+                                                          "weight or parameter (repeatable; docs/wbc.md)")] = None,
     step_graphs: Annotated[bool, typer.Option("--step-graphs", help="the env's torch work as CUDA graphs (CUDA "
                                                                     "only; docs/wbc.md)")] = False,
     as_json: JsonOpt = False,
@@ -60,6 +68,8 @@ def train(
     try:
         pose_latency_range_s = None if pose_latency_ms is None else pose_latency_range_from_ms(pose_latency_ms)
         curriculum = curriculum_from_text(pos_curriculum, orn_curriculum)
+        if reward:  # checks the texts (imports torch: only when given)
+            rewards_with(reward)
     except ValueError as exc:
         fail(str(exc))
     try:
@@ -97,7 +107,7 @@ def train(
                                max_wall_s=None if minutes is None else minutes * 60.0,
                                progress=progress, entropy_coef=entropy_coef, init_std=init_std,
                                pose_latency_range_s=pose_latency_range_s, step_graphs=step_graphs,
-                               curriculum=curriculum)
+                               curriculum=curriculum, reward_overrides=tuple(reward or ()))
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if not rank.main:
