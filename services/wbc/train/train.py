@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import statistics
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -162,29 +162,40 @@ def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
     runner.save = save_with_curriculum
 
 
-def _recorded_knobs(resume: Path, entropy_coef: float | None, init_std: float | None,
-                    pose_latency_range_s: tuple[float, float] | None, curriculum: Curriculum | None):
-    """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
-    again: a chunk continued without repeating --entropy-coef would otherwise go on with the default. The
-    recorded reward table is returned too (None without a config.json): --reward overrides apply on top of it."""
-    path = resume.parent / "config.json"
-    if not path.exists():
-        return entropy_coef, init_std, pose_latency_range_s, curriculum, None
-    cfg = json.loads(path.read_text())
-    if entropy_coef is None:
-        entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
-    if init_std is None:
-        init_std = cfg["ppo"]["actor"]["distribution_cfg"]["init_std"]
-    if pose_latency_range_s is None:
-        recorded = cfg["env"]["randomisation"].get("pose_latency_range_s")
-        pose_latency_range_s = None if recorded is None else tuple(recorded)
-    if curriculum is None:
-        curriculum = Curriculum(**{k: tuple(v) if isinstance(v, list) else v
-                                   for k, v in cfg["env"]["curriculum"].items()})
-    rewards = {name: RewardTerm(t["weight"], {k: tuple(v) if isinstance(v, list) else v
-                                              for k, v in t["params"].items()})
-               for name, t in cfg["env"]["rewards"].items()}
-    return entropy_coef, init_std, pose_latency_range_s, curriculum, rewards
+@dataclass
+class _Knobs:
+    """What a run trains with beyond its variant; None: the facts' value, or a resumed run's recorded one."""
+
+    entropy_coef: float | None = None
+    init_std: float | None = None
+    pose_latency_range_s: tuple[float, float] | None = None
+    curriculum: Curriculum | None = None
+    rewards: dict[str, RewardTerm] | None = None  # the table --reward overrides apply to (None: the facts')
+
+    def fill_from_recorded(self, resume: Path) -> None:
+        """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
+        again: a chunk continued without repeating --entropy-coef would otherwise go on with the default."""
+        path = resume.parent / "config.json"
+        if not path.exists():
+            return
+        cfg = json.loads(path.read_text())
+        if self.entropy_coef is None:
+            self.entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
+        if self.init_std is None:
+            self.init_std = cfg["ppo"]["actor"]["distribution_cfg"]["init_std"]
+        if self.pose_latency_range_s is None:
+            recorded = cfg["env"]["randomisation"].get("pose_latency_range_s")
+            self.pose_latency_range_s = None if recorded is None else tuple(recorded)
+        if self.curriculum is None:
+            self.curriculum = Curriculum(**_tuples(cfg["env"]["curriculum"]))
+        if self.rewards is None:
+            self.rewards = {name: RewardTerm(t["weight"], _tuples(t["params"]))
+                            for name, t in cfg["env"]["rewards"].items()}
+
+
+def _tuples(recorded: dict) -> dict:
+    """A config dataclass's fields as JSON recorded them, with its tuples back from lists."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()}
 
 
 def _earlier_wall_s(resume: str | Path | None) -> float | None:
@@ -221,17 +232,16 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     dist.init(device, rank)
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
-    recorded_rewards = None
+    knobs = _Knobs(entropy_coef, init_std, pose_latency_range_s, curriculum)
     if resume is not None:
-        entropy_coef, init_std, pose_latency_range_s, curriculum, recorded_rewards = _recorded_knobs(
-            Path(resume), entropy_coef, init_std, pose_latency_range_s, curriculum)
+        knobs.fill_from_recorded(Path(resume))
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
-                   pose_latency_range_s=pose_latency_range_s, curriculum=curriculum,
-                   rewards=rewards_with(reward_overrides, recorded_rewards))
+                   pose_latency_range_s=knobs.pose_latency_range_s, curriculum=knobs.curriculum,
+                   rewards=rewards_with(reward_overrides, knobs.rewards))
     if step_graphs:
         env.capture_step_graphs()
-    knobs = {k: v for k, v in (("entropy_coef", entropy_coef), ("init_std", init_std)) if v is not None}
-    train_cfg = ppo_config(num_steps_per_env=num_steps_per_env, max_iterations=iterations, fast=fast, **knobs)
+    ppo_knobs = {k: v for k, v in (("entropy_coef", knobs.entropy_coef), ("init_std", knobs.init_std)) if v is not None}
+    train_cfg = ppo_config(num_steps_per_env=num_steps_per_env, max_iterations=iterations, fast=fast, **ppo_knobs)
     if rank.main:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.json").write_text(json.dumps({
