@@ -9,6 +9,8 @@
       python tools/device/wbc_job.py ablate --no-bench --iterations N --variants $v & done; wait  # side by side
   (then `cd $OUT && tar czf logs.tgz *.txt *.json && rm *.txt *.json`: a call returns at most 8 files)
   python tools/device/wbc_job.py ablate --resume-from .dev/abl/abl_body_frame.tgz --variants body_frame ...
+  python tools/device/wbc_job.py --detach --wait-s 400 main ... --budget-s 1000   # one run over two calls:
+  python tools/device/wbc_job.py wait --timeout-s 560                             # the next call collects it
 
 Everything a job makes lands in $OUT: one tar per run (the exported controller, metrics.jsonl, the last
 checkpoint, TensorBoard events), the JSON results and the log. The equivalent CLI lines, for a machine with the
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -30,7 +33,12 @@ from pathlib import Path
 
 T0 = time.perf_counter()
 OUT = Path(os.environ.get("OUT", "/tmp/out"))
-WORK = Path("/tmp/wbc_job")
+WORK = Path(os.environ.get("WBC_JOB_WORK", "/tmp/wbc_job"))
+# --detach: the job in a process session of its own, which the device machine lets run on after the call
+# returns (until the machine goes back); its output goes here ($OUT is emptied before each command), and
+# `wbc_job.py wait` in a later call waits for it and copies it to that call's $OUT.
+DETACHED = Path(os.environ.get("WBC_JOB_DETACHED", "/tmp/wbc_job_detached"))
+EXIT_FILE = "exit_code"  # written by a detached job as it ends: the wait does not depend on reaping
 # Warp's kernel cache: compiling MuJoCo Warp's kernels takes minutes on a fresh machine. The job leaves the cache
 # in $OUT (warp_cache.tgz, if it fits the 16 MiB a returned file may have); a later session carries it back in a
 # call of its own before the job's: mkdir -p /tmp/warpcache && tar xzf .dev/warpcache/warp_cache.tgz -C /tmp/warpcache
@@ -231,11 +239,64 @@ def ablate(args) -> None:
         pack_run(run, f"abl_{variant}")
 
 
+def detach(argv: list[str], wait_s: float) -> int:
+    """Start this job again, without --detach, in its own process session writing to DETACHED; wait up to
+    wait_s for it (0: return at once). One run longer than a call (docs/wbc.md)."""
+    if DETACHED.exists():
+        shutil.rmtree(DETACHED)
+    (DETACHED / "out").mkdir(parents=True)
+    with (DETACHED / "job.log").open("w") as log_file:
+        proc = subprocess.Popen([sys.executable, __file__, *argv], stdout=log_file, stderr=subprocess.STDOUT,
+                                start_new_session=True,
+                                env={**os.environ, "OUT": str(DETACHED / "out"), "WBC_JOB_IS_DETACHED": "1"})
+    (DETACHED / "pid").write_text(str(proc.pid))
+    log(f"detached pid {proc.pid}: {' '.join(argv)}; log {DETACHED / 'job.log'}")
+    return wait_for_detached(wait_s, copy=False)
+
+
+def wait_for_detached(timeout_s: float, copy: bool = True) -> int:
+    """Wait for a detached job up to timeout_s; copy its output and log to $OUT (copy=True). Exit code: the
+    job's once it has ended, 75 (EX_TEMPFAIL) while it runs."""
+    if not (DETACHED / "pid").exists():
+        sys.exit(f"no detached job in {DETACHED}: start one with wbc_job.py --detach ...")
+    exit_file, deadline = DETACHED / "out" / EXIT_FILE, time.monotonic() + timeout_s
+    while not exit_file.exists() and time.monotonic() < deadline:
+        time.sleep(2.0)
+    ended = exit_file.exists()
+    if copy:
+        OUT.mkdir(parents=True, exist_ok=True)
+        for path in (DETACHED / "out").iterdir():
+            if path.is_file():
+                shutil.copy2(path, OUT / path.name)
+        shutil.copy2(DETACHED / "job.log", OUT / "job.log")
+    tail = (DETACHED / "job.log").read_text(errors="replace").splitlines()[-3:]
+    log(("ended, exit code " + exit_file.read_text().strip() if ended else "still running") + "; log ends:\n"
+        + "\n".join(tail))
+    return int(exit_file.read_text()) if ended else 75
+
+
+def without_detach_options(argv: list[str]) -> list[str]:
+    out, skip = [], False
+    for token in argv:
+        if skip:
+            skip = False
+        elif token == "--wait-s":
+            skip = True
+        elif token != "--detach" and not token.startswith("--wait-s="):
+            out.append(token)
+    return out
+
+
 if __name__ == "__main__":
     from umi_wbc.train.config import FACTS_ENTROPY_COEF, FACTS_INIT_STD
 
     p = argparse.ArgumentParser()
+    p.add_argument("--detach", action="store_true",
+                   help="run the job in a process session of its own that outlives the call (then: wait)")
+    p.add_argument("--wait-s", type=float, default=0.0, help="with --detach: wait this long for it first")
     sub = p.add_subparsers(dest="job", required=True)
+    w = sub.add_parser("wait", help="wait for a --detach job, copy its output and log to $OUT")
+    w.add_argument("--timeout-s", type=float, default=540.0)
     m = sub.add_parser("main")
     m.add_argument("--budget-s", type=float, default=520.0, help="the whole job, bench and eval included")
     m.add_argument("--reserve-s", type=float, default=60.0, help="kept for export, eval and packing")
@@ -273,6 +334,8 @@ if __name__ == "__main__":
         q.add_argument("--reward", action="append", default=[],
                        help="NAME=WEIGHT or NAME.PARAM=VALUE: a reward term's weight or parameter (repeatable)")
     args = ARGS = p.parse_args()
+    if args.job == "wait":
+        sys.exit(wait_for_detached(args.timeout_s))
     # Checked before anything runs: a bad range found at training time would have spent the bench and the data.
     from umi_wbc.train.config import curriculum_from_text, pose_latency_range_from_ms, rewards_with
 
@@ -285,11 +348,19 @@ if __name__ == "__main__":
         p.error(str(exc))
     if args.job == "ablate" and args.resume_from and "," in args.variants:
         p.error("--resume-from continues one variant's run: give one --variants name")
+    if args.detach:
+        sys.exit(detach(without_detach_options(sys.argv[1:]), args.wait_s))
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
-    log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")
-    {"main": main, "ablate": ablate, "data": data}[args.job](args)
-    # Not from one-variant ablate processes: those run side by side and would write the one file at once.
-    if (args.job == "main" and args.cache_out) or (args.job == "ablate" and "," in args.variants):
-        save_warp_cache()
-    log("done")
+    exit_code = "1"
+    try:
+        log(f"warp kernel cache {WARP_CACHE}: {'present' if WARP_CACHE.is_dir() else 'empty'} at start")
+        {"main": main, "ablate": ablate, "data": data}[args.job](args)
+        # Not from one-variant ablate processes: those run side by side and would write the one file at once.
+        if (args.job == "main" and args.cache_out) or (args.job == "ablate" and "," in args.variants):
+            save_warp_cache()
+        log("done")
+        exit_code = "0"
+    finally:
+        if os.environ.get("WBC_JOB_IS_DETACHED"):
+            (OUT / EXIT_FILE).write_text(exit_code)
