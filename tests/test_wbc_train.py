@@ -161,7 +161,9 @@ def test_reward_overrides_set_weights_and_numeric_parameters_and_bad_ones_are_re
     assert rewards_with([])["root_height"].weight == -1.0  # the facts' table, a fresh copy
     for bad, says in (("foo=1", "no reward term 'foo'"), ("root_height", "NAME=WEIGHT"), ("root_height=x", "finite"),
                       ("root_height=nan", "finite"), ("joint_limit.lo=1", "no numeric parameter 'lo'"),
-                      ("body_ee_alignment.joints=1", "it has none")):
+                      ("body_ee_alignment.joints=1", "it has none"),
+                      ("pose_reaching.coarse_frac=1.5", r"must lie in \[0.0, 1.0\]"),
+                      ("pose_reaching.coarse_sigma_pos_m2=0", "must lie in")):
         with pytest.raises(ValueError, match=says):
             rewards_with([bad])
 

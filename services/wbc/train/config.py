@@ -6,6 +6,7 @@ functions live in terms.py. ``variant`` selects one of the paper's ablations (Ta
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -114,6 +115,12 @@ def curriculum_from_text(pos: str | None, orn: str | None) -> Curriculum | None:
     return cur
 
 
+# Parameters whose values outside a range make no sense (a share, sigmas that divide).
+_PARAM_RANGES = {("pose_reaching", "coarse_frac"): (0.0, 1.0),
+                 ("pose_reaching", "coarse_sigma_pos_m2"): (1e-6, math.inf),
+                 ("pose_reaching", "coarse_sigma_orn_rad"): (1e-6, math.inf)}
+
+
 def rewards_with(overrides: list[str] | tuple[str, ...], table: dict[str, RewardTerm] | None = None
                  ) -> dict[str, RewardTerm]:
     """The reward table (the facts', or a recorded one) with `--reward` overrides: NAME=WEIGHT sets a term's
@@ -132,7 +139,7 @@ def rewards_with(overrides: list[str] | tuple[str, ...], table: dict[str, Reward
             value = float(value_text) if sep else None
         except ValueError:
             value = None
-        if value is None or value != value or abs(value) == float("inf"):
+        if value is None or not math.isfinite(value):
             raise ValueError(f"--reward {text!r}: give NAME=WEIGHT or NAME.PARAM=VALUE with a finite number, "
                              "e.g. root_height=-0.5")
         if name not in table:
@@ -147,6 +154,9 @@ def rewards_with(overrides: list[str] | tuple[str, ...], table: dict[str, Reward
         if param not in numeric:
             raise ValueError(f"--reward {text!r}: {name} has no numeric parameter {param!r}; it has "
                              f"{', '.join(numeric) or 'none'}")
+        lo, hi = _PARAM_RANGES.get((name, param), (-math.inf, math.inf))
+        if not lo <= value <= hi:
+            raise ValueError(f"--reward {text!r}: {name}.{param} must lie in [{lo}, {hi}]")
         table[name].params[param] = value
     return table
 
