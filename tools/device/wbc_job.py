@@ -39,6 +39,7 @@ WORK = Path(os.environ.get("WBC_JOB_WORK", "/tmp/wbc_job"))
 # `wbc_job.py wait` in a later call waits for it and copies it to that call's $OUT.
 DETACHED = Path(os.environ.get("WBC_JOB_DETACHED", "/tmp/wbc_job_detached"))
 EXIT_FILE = "exit_code"  # written by a detached job as it ends: the wait does not depend on reaping
+IS_DETACHED_ENV = "WBC_JOB_IS_DETACHED"  # set for the detached process: it runs the job instead of detaching
 # Warp's kernel cache: compiling MuJoCo Warp's kernels takes minutes on a fresh machine. The job leaves the cache
 # in $OUT (warp_cache.tgz, if it fits the 16 MiB a returned file may have); a later session carries it back in a
 # call of its own before the job's: mkdir -p /tmp/warpcache && tar xzf .dev/warpcache/warp_cache.tgz -C /tmp/warpcache
@@ -240,16 +241,16 @@ def ablate(args) -> None:
 
 
 def detach(argv: list[str], wait_s: float) -> int:
-    """Start this job again, without --detach, in its own process session writing to DETACHED; wait up to
-    wait_s for it (0: return at once). One run longer than a call (docs/wbc.md)."""
+    """Start this job again (the same arguments; the environment tells it it is the detached one) in its own
+    process session writing to DETACHED; wait up to wait_s for it (0: return at once). One run longer than a
+    call (docs/wbc.md)."""
     if DETACHED.exists():
         shutil.rmtree(DETACHED)
     (DETACHED / "out").mkdir(parents=True)
     with (DETACHED / "job.log").open("w") as log_file:
         proc = subprocess.Popen([sys.executable, __file__, *argv], stdout=log_file, stderr=subprocess.STDOUT,
                                 start_new_session=True,
-                                env={**os.environ, "OUT": str(DETACHED / "out"), "WBC_JOB_IS_DETACHED": "1"})
-    (DETACHED / "pid").write_text(str(proc.pid))
+                                env={**os.environ, "OUT": str(DETACHED / "out"), IS_DETACHED_ENV: "1"})
     log(f"detached pid {proc.pid}: {' '.join(argv)}; log {DETACHED / 'job.log'}")
     return wait_for_detached(wait_s, copy=False)
 
@@ -257,7 +258,7 @@ def detach(argv: list[str], wait_s: float) -> int:
 def wait_for_detached(timeout_s: float, copy: bool = True) -> int:
     """Wait for a detached job up to timeout_s; copy its output and log to $OUT (copy=True). Exit code: the
     job's once it has ended, 75 (EX_TEMPFAIL) while it runs."""
-    if not (DETACHED / "pid").exists():
+    if not (DETACHED / "job.log").exists():
         sys.exit(f"no detached job in {DETACHED}: start one with wbc_job.py --detach ...")
     exit_file, deadline = DETACHED / "out" / EXIT_FILE, time.monotonic() + timeout_s
     while not exit_file.exists() and time.monotonic() < deadline:
@@ -273,18 +274,6 @@ def wait_for_detached(timeout_s: float, copy: bool = True) -> int:
     log(("ended, exit code " + exit_file.read_text().strip() if ended else "still running") + "; log ends:\n"
         + "\n".join(tail))
     return int(exit_file.read_text()) if ended else 75
-
-
-def without_detach_options(argv: list[str]) -> list[str]:
-    out, skip = [], False
-    for token in argv:
-        if skip:
-            skip = False
-        elif token == "--wait-s":
-            skip = True
-        elif token != "--detach" and not token.startswith("--wait-s="):
-            out.append(token)
-    return out
 
 
 if __name__ == "__main__":
@@ -348,8 +337,8 @@ if __name__ == "__main__":
         p.error(str(exc))
     if args.job == "ablate" and args.resume_from and "," in args.variants:
         p.error("--resume-from continues one variant's run: give one --variants name")
-    if args.detach:
-        sys.exit(detach(without_detach_options(sys.argv[1:]), args.wait_s))
+    if args.detach and not os.environ.get(IS_DETACHED_ENV):
+        sys.exit(detach(sys.argv[1:], args.wait_s))
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     exit_code = "1"
@@ -362,5 +351,5 @@ if __name__ == "__main__":
         log("done")
         exit_code = "0"
     finally:
-        if os.environ.get("WBC_JOB_IS_DETACHED"):
+        if os.environ.get(IS_DETACHED_ENV):
             (OUT / EXIT_FILE).write_text(exit_code)
