@@ -106,6 +106,12 @@ def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
     resumed = train(toss_file, tmp_path / "resumed", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
                     resume=out / "model_1.pt")
     assert resumed["iterations"] == 3 and resumed["sigma_level"] >= saved["sigma_level"]
+    # A chunk resumed in the same run from an earlier checkpoint (as after a chunk killed past it) writes the
+    # iterations after it again, and the file keeps each iteration once.
+    first_rows = (out / "metrics.jsonl").read_text().splitlines()
+    train(toss_file, out, iterations=1, num_envs=2, device="cpu", num_steps_per_env=4, resume=out / "model_0.pt")
+    rows = (out / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(r)["it"] for r in rows] == [0, 1] and rows[0] == first_rows[0] and rows[1] != first_rows[1]
     # The controller of a run trained in chunks records the training time of all of them.
     assert resumed["total_wall_s"] == pytest.approx(result["wall_s"] + resumed["wall_s"])
     meta = json.loads((tmp_path / "resumed" / "controller.json").read_text())

@@ -151,6 +151,17 @@ class _IterationLog:
         if self.progress is not None:
             self.progress(self.done, self.total, row["pos_err_m"], row["orn_err_rad"])
 
+    def drop_rows_from(self, first_it: int) -> None:
+        """A resumed run goes on from its checkpoint's iteration: rows that a chunk killed after that checkpoint
+        wrote for it and later ones go, so the file holds each iteration once (the rows of the run that went on)."""
+        if self.file is None:
+            return
+        path = Path(self.file.name)
+        self.file.close()
+        kept = [line for line in path.read_text().splitlines() if line.strip() and json.loads(line)["it"] < first_it]
+        path.write_text("".join(line + "\n" for line in kept))
+        self.file = path.open("a")
+
 
 def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
     """rsl-rl's own checkpoints carry no environment state; the sigma curriculum goes into their ``infos``."""
@@ -254,6 +265,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     if resume is not None:
         infos = runner.load(str(resume), map_location=device)  # a run may continue on another device
         runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
+        log.drop_rows_from(runner.current_learning_iteration)
         if infos and "curriculum" in infos:
             env.set_curriculum_state(infos["curriculum"])
     t0 = time.perf_counter()
