@@ -41,3 +41,21 @@ def test_a_detached_job_that_fails_says_so_to_wait(tmp_path):
 def test_wait_without_a_detached_job_says_what_to_do(tmp_path):
     out = _job(tmp_path, "wait", "--timeout-s", "1")
     assert out.returncode != 0 and "start one with wbc_job.py --detach" in out.stderr
+
+
+def test_detached_jobs_side_by_side_are_waited_for_together_and_come_back_one_tar_each(tmp_path):
+    import tarfile
+
+    for tag, count in (("a", "4"), ("b", "6")):
+        started = _job(tmp_path, "--detach", "--tag", tag, "data", "--traj-count", count, "--episodes", "2")
+        assert "as " + tag in started.stdout, started.stdout + started.stderr
+    one = _job(tmp_path, "wait", "--tag", "b", "--timeout-s", "100")  # one of them: its files as they are
+    assert one.returncode == 0 and "generated toss_6_s0.npz" in (tmp_path / "out" / "job.log").read_text()
+    both = _job(tmp_path, "wait", "--timeout-s", "100")  # every detached job: a tar each (8 files a call at most)
+    assert both.returncode == 0, both.stdout + both.stderr
+    for tag, count in (("a", "4"), ("b", "6")):
+        with tarfile.open(tmp_path / "out" / f"{tag}.tar") as tar:
+            assert {f"{tag}/job.log", f"{tag}/exit_code"} <= set(tar.getnames())
+            assert f"generated toss_{count}_s0.npz" in tar.extractfile(f"{tag}/job.log").read().decode()
+    missing = _job(tmp_path, "wait", "--tag", "c", "--timeout-s", "1")
+    assert missing.returncode != 0 and "no detached job c" in missing.stderr

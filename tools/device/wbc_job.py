@@ -11,6 +11,9 @@
   python tools/device/wbc_job.py ablate --resume-from .dev/abl/abl_body_frame.tgz --variants body_frame ...
   python tools/device/wbc_job.py --detach --wait-s 400 main ... --budget-s 1000   # one run over two calls:
   python tools/device/wbc_job.py wait --timeout-s 560                             # the next call collects it
+  python tools/device/wbc_job.py data; for v in ours no_preview body_frame random_traj deepwbc; do
+      python tools/device/wbc_job.py --detach --tag $v ablate --no-bench --variants $v ...; done  # side by side,
+  python tools/device/wbc_job.py wait --timeout-s 560    # over several calls: back as one TAG.tar per job
 
 Everything a job makes lands in $OUT: one tar per run (the exported controller, metrics.jsonl, the last
 checkpoint, TensorBoard events), the JSON results and the log. The equivalent CLI lines, for a machine with the
@@ -35,8 +38,9 @@ T0 = time.perf_counter()
 OUT = Path(os.environ.get("OUT", "/tmp/out"))
 WORK = Path(os.environ.get("WBC_JOB_WORK", "/tmp/wbc_job"))
 # --detach: the job in a process session of its own, which the device machine lets run on after the call
-# returns (until the machine goes back); its output goes here ($OUT is emptied before each command), and
-# `wbc_job.py wait` in a later call waits for it and copies it to that call's $OUT.
+# returns (until the machine goes back); its output goes to a folder of its own here, DETACHED/TAG ($OUT is
+# emptied before each command), and `wbc_job.py wait` in a later call waits for it and copies it to that call's
+# $OUT. Several detached jobs (--tag) run side by side: variants of the ablation on one GPU.
 DETACHED = Path(os.environ.get("WBC_JOB_DETACHED", "/tmp/wbc_job_detached"))
 EXIT_FILE = "exit_code"  # written by a detached job as it ends: the wait does not depend on reaping
 IS_DETACHED_ENV = "WBC_JOB_IS_DETACHED"  # set for the detached process: it runs the job instead of detaching
@@ -240,40 +244,59 @@ def ablate(args) -> None:
         pack_run(run, f"abl_{variant}")
 
 
-def detach(argv: list[str], wait_s: float) -> int:
+def detach(argv: list[str], wait_s: float, tag: str) -> int:
     """Start this job again (the same arguments; the environment tells it it is the detached one) in its own
-    process session writing to DETACHED; wait up to wait_s for it (0: return at once). One run longer than a
+    process session writing to DETACHED/tag; wait up to wait_s for it (0: return at once). One run longer than a
     call (docs/wbc.md)."""
-    if DETACHED.exists():
-        shutil.rmtree(DETACHED)
-    (DETACHED / "out").mkdir(parents=True)
-    with (DETACHED / "job.log").open("w") as log_file:
+    folder = DETACHED / tag
+    if folder.exists():
+        shutil.rmtree(folder)
+    (folder / "out").mkdir(parents=True)
+    with (folder / "job.log").open("w") as log_file:
         proc = subprocess.Popen([sys.executable, __file__, *argv], stdout=log_file, stderr=subprocess.STDOUT,
                                 start_new_session=True,
-                                env={**os.environ, "OUT": str(DETACHED / "out"), IS_DETACHED_ENV: "1"})
-    log(f"detached pid {proc.pid}: {' '.join(argv)}; log {DETACHED / 'job.log'}")
-    return wait_for_detached(wait_s, copy=False)
+                                env={**os.environ, "OUT": str(folder / "out"), IS_DETACHED_ENV: "1"})
+    log(f"detached pid {proc.pid} as {tag}: {' '.join(argv)}; log {folder / 'job.log'}")
+    return wait_for_detached(wait_s, [tag], copy=False)
 
 
-def wait_for_detached(timeout_s: float, copy: bool = True) -> int:
-    """Wait for a detached job up to timeout_s; copy its output and log to $OUT (copy=True). Exit code: the
-    job's once it has ended, 75 (EX_TEMPFAIL) while it runs."""
-    if not (DETACHED / "job.log").exists():
-        sys.exit(f"no detached job in {DETACHED}: start one with wbc_job.py --detach ...")
-    exit_file, deadline = DETACHED / "out" / EXIT_FILE, time.monotonic() + timeout_s
-    while not exit_file.exists() and time.monotonic() < deadline:
+def wait_for_detached(timeout_s: float, tags: list[str] | None = None, copy: bool = True) -> int:
+    """Wait up to timeout_s for detached jobs (tags; None: every one started on this machine) to end; copy their
+    output and logs to $OUT (copy=True): one job's files as they are, several jobs' as one TAG.tar each (a call
+    returns at most eight files). Exit code: 75 (EX_TEMPFAIL) while any runs, else the first non-zero of theirs."""
+    if tags is None:
+        tags = sorted(log_path.parent.name for log_path in DETACHED.glob("*/job.log"))
+    missing = [tag for tag in tags if not (DETACHED / tag / "job.log").exists()]
+    if missing or not tags:
+        sys.exit(f"no detached job {' '.join(missing)} in {DETACHED}: start one with wbc_job.py --detach ...")
+    jobs = [DETACHED / tag for tag in tags]
+    deadline = time.monotonic() + timeout_s
+    while not all((job / "out" / EXIT_FILE).exists() for job in jobs) and time.monotonic() < deadline:
         time.sleep(2.0)
-    ended = exit_file.exists()
-    if copy:
-        OUT.mkdir(parents=True, exist_ok=True)
-        for path in (DETACHED / "out").iterdir():
-            if path.is_file():
-                shutil.copy2(path, OUT / path.name)
-        shutil.copy2(DETACHED / "job.log", OUT / "job.log")
-    tail = (DETACHED / "job.log").read_text(errors="replace").splitlines()[-3:]
-    log(("ended, exit code " + exit_file.read_text().strip() if ended else "still running") + "; log ends:\n"
-        + "\n".join(tail))
-    return int(exit_file.read_text()) if ended else 75
+    codes = []
+    for job in jobs:
+        exit_file = job / "out" / EXIT_FILE
+        codes.append(int(exit_file.read_text()) if exit_file.exists() else None)
+        if copy:
+            _collect(job, single=len(jobs) == 1)
+        tail = (job / "job.log").read_text(errors="replace").splitlines()[-3:]
+        state = "still running" if codes[-1] is None else f"ended, exit code {codes[-1]}"
+        log(f"{job.name}: {state}; log ends:\n" + "\n".join(tail))
+    if None in codes:
+        return 75
+    return next((code for code in codes if code != 0), 0)
+
+
+def _collect(job: Path, single: bool) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    files = [path for path in (job / "out").iterdir() if path.is_file()] + [job / "job.log"]
+    if single:
+        for path in files:
+            shutil.copy2(path, OUT / path.name)
+        return
+    with tarfile.open(OUT / f"{job.name}.tar", "w") as tar:  # its tgz inside is compressed already
+        for path in files:
+            tar.add(path, arcname=f"{job.name}/{path.name}")
 
 
 if __name__ == "__main__":
@@ -283,9 +306,11 @@ if __name__ == "__main__":
     p.add_argument("--detach", action="store_true",
                    help="run the job in a process session of its own that outlives the call (then: wait)")
     p.add_argument("--wait-s", type=float, default=0.0, help="with --detach: wait this long for it first")
+    p.add_argument("--tag", default="job", help="with --detach: the detached job's name, for several side by side")
     sub = p.add_subparsers(dest="job", required=True)
     w = sub.add_parser("wait", help="wait for a --detach job, copy its output and log to $OUT")
     w.add_argument("--timeout-s", type=float, default=540.0)
+    w.add_argument("--tag", dest="wait_tag", help="the detached job to wait for (default: every one)")
     m = sub.add_parser("main")
     m.add_argument("--budget-s", type=float, default=520.0, help="the whole job, bench and eval included")
     m.add_argument("--reserve-s", type=float, default=60.0, help="kept for export, eval and packing")
@@ -324,7 +349,7 @@ if __name__ == "__main__":
                        help="NAME=WEIGHT or NAME.PARAM=VALUE: a reward term's weight or parameter (repeatable)")
     args = ARGS = p.parse_args()
     if args.job == "wait":
-        sys.exit(wait_for_detached(args.timeout_s))
+        sys.exit(wait_for_detached(args.timeout_s, None if args.wait_tag is None else [args.wait_tag]))
     # Checked before anything runs: a bad range found at training time would have spent the bench and the data.
     from umi_wbc.train.config import curriculum_from_text, pose_latency_range_from_ms, rewards_with
 
@@ -338,7 +363,7 @@ if __name__ == "__main__":
     if args.job == "ablate" and args.resume_from and "," in args.variants:
         p.error("--resume-from continues one variant's run: give one --variants name")
     if args.detach and not os.environ.get(IS_DETACHED_ENV):
-        sys.exit(detach(sys.argv[1:], args.wait_s))
+        sys.exit(detach(sys.argv[1:], args.wait_s, args.tag))
     WORK.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     exit_code = "1"
