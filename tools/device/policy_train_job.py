@@ -17,16 +17,12 @@ Rendering needs EGL there: the job tries it first and says so if it does not wor
 (56 MiB: under a call's 64 MiB carry; .dev/ is git-ignored), carried in a call of its own before the bundle's:
     carry [".dev/demos"]:  mkdir -p /tmp/demos && cp .dev/demos/*.zarr.zip /tmp/demos/
 then, after the bundle and the wheels: python tools/device/policy_train_job.py --demos /tmp/demos/toss96_36.zarr.zip
-Wheels: tools/device/policy_job.py's (diffusers and the rest, in .whl/: 11 MB) and, for reading the dataset,
-zarr 2, numcodecs, imagecodecs (JPEG-XL), asciitree, fasteners, and numcodecs' deprecated + wrapt (in .whl2/: 35 MB;
-without deprecated the dataset does not open there: found on 2026-12-14), all cp312, fetched here with
-    pip download --only-binary=:all: --no-deps --python-version 3.12 --implementation cp --abi cp312 \
-        --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform any -d .whl2 \
-        zarr==2.18.7 numcodecs==0.15.2 imagecodecs==2026.3.6 asciitree==1.0.0 fasteners==0.20 \
-        deprecated==3.0.1 wrapt==2.5.2
-(.whl/ and .whl2/ must be git-ignored, e.g. in .git/info/exclude: an untracked folder travels with every call),
-carried together in one call: python3 -m pip install -q --no-index --no-deps --target /tmp/site2 .whl/*.whl
-.whl2/*.whl, then PYTHONPATH=/tmp/site2:/tmp/site.
+Wheels: diffusers and what it needs, and for reading the dataset zarr 2, numcodecs, imagecodecs (JPEG-XL),
+asciitree, fasteners, and numcodecs' deprecated + wrapt (without deprecated the dataset does not open there: found
+on 2026-12-14), all cp312 at the .venv's versions: `bash tools/device/policy_carry.sh` fetches them into .dev/whl/
+(and renders the toss demonstrations, split for two calls, into .dev/demosA/ and .dev/demosB/), carried in one
+call: python3 -m pip install -q --no-index --no-deps --target /tmp/site2 .dev/whl/*.whl, then
+PYTHONPATH=/tmp/site2:/tmp/site.
 """
 
 from __future__ import annotations
