@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -37,7 +38,7 @@ def test_env_observations_and_timing(env):
     obs = env.get_observations()
     assert obs["actor"].shape == (2, 132) and torch.isfinite(obs["critic"]).all()
     # 20 ms control latency at 5 ms physics and 4 substeps: every substep applies the previous policy action.
-    assert env._lags == [1, 1, 1, 1]
+    assert env._lag_index.shape == (4, 2) and (env._lag_index == 1).all()
     # Preview targets land at their times: the env's lookup equals the trajectory's at t + each preview time.
     t = env._episode_time_s().unsqueeze(-1) + env.target_times
     targets = env._targets_in_task(t)
@@ -86,10 +87,29 @@ def test_randomised_pose_latency_per_episode_reads_each_envs_own_slot(toss_file)
         WbcEnv(bad, TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
 
 
-def test_control_latency_lags_follow_the_configuration():
-    cfg = env_config(num_envs=1, control_latency_s=0.010)
-    lags = [-((s - round(cfg.control_latency_s / 0.005)) // cfg.decimation) for s in range(cfg.decimation)]
-    assert lags == [1, 1, 0, 0]  # 10 ms: the new action acts from the third substep on
+def test_control_latency_fixed_or_drawn_per_episode_delays_each_envs_action_by_its_own_latency(toss_file):
+    from umi_traj.trajset import TrajectorySet
+
+    packed = TrajectorySet.load(toss_file).pack_torch("cpu")
+    fixed = WbcEnv(env_config(num_envs=1, control_latency_s=0.010), packed, device="cpu")
+    assert fixed._lag_index[:, 0].tolist() == [1, 1, 0, 0]  # 10 ms: the new action acts from the third substep on
+    cfg = env_config(num_envs=8, seed=0)
+    cfg.randomisation.control_latency_range_s = (0.0, 0.03)
+    env = WbcEnv(cfg, packed, device="cpu")
+    lag = env.control_lag  # physics steps of 5 ms, drawn per env
+    assert ((lag >= 0) & (lag <= 6)).all() and len(set(lag.tolist())) > 2 and env.action_hist.shape[0] == 3
+    # Substep s of a policy step applies the action issued ceil((L - s) / 4) policy steps before (0 once L <= s).
+    for e, latency in enumerate(lag.tolist()):
+        assert env._lag_index[:, e].tolist() == [max(0, math.ceil((latency - s) / 4)) for s in range(4)], latency
+    for value in (0.1, 0.3):  # two policy steps: each substep's PD target is the action its env's latency reaches
+        env.step(torch.full((8, 18), value))
+    issued = {0: 0.3, 1: 0.1, 2: 0.0}  # policy steps back -> that action (none before the first)
+    expected = torch.stack([env.default_q + 0.25 * issued[k] for k in env._lag_index.flatten().tolist()])
+    assert env.sub_targets.reshape(-1, 18) == pytest.approx(expected.reshape(-1, 18), abs=1e-6)
+    with pytest.raises(ValueError, match="control_latency_range_s"):
+        bad = env_config(num_envs=1)
+        bad.randomisation.control_latency_range_s = (0.03, 0.01)
+        WbcEnv(bad, packed, device="cpu")
 
 
 def test_two_iterations_train_export_and_reload(toss_file, tmp_path):
@@ -138,7 +158,8 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
 
     train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
           entropy_coef=0.0, init_std=0.3, curriculum=curriculum_from_text("2:100,0.5:1,0.002:0.09", "8:100"),
-          reward_overrides=("root_height=-0.5", "pose_reaching.coarse_frac=0.5"))
+          reward_overrides=("root_height=-0.5", "pose_reaching.coarse_frac=0.5"),
+          control_latency_range_s=(0.01, 0.03))
     ppo = json.loads((tmp_path / "run" / "config.json").read_text())["ppo"]
     assert ppo["algorithm"]["entropy_coef"] == 0.0
     assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
@@ -151,6 +172,7 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["ppo"]["algorithm"]["entropy_coef"] == 0.0
     assert config["ppo"]["actor"]["distribution_cfg"]["init_std"] == 0.3
+    assert config["env"]["randomisation"]["control_latency_range_s"] == [0.01, 0.03]
     cur = config["env"]["curriculum"]
     assert cur["pos_sigmas_m2"] == [2.0, 0.5, 0.002] and cur["pos_thresholds_m"] == [100.0, 1.0, 0.09]
     assert cur["orn_sigmas_rad"] == [8.0] and cur["orn_thresholds_rad"] == [100.0]

@@ -52,11 +52,12 @@ def test_envs_that_do_not_split_over_the_ranks_are_refused(toss_file, tmp_path):
     assert r.returncode != 0 and "does not split evenly over 2 ranks" in r.stderr
 
 
-def test_a_malformed_pose_latency_range_is_refused(toss_file, tmp_path):
-    for bad in ("60", "60,10", "a,b"):
+def test_a_malformed_latency_range_is_refused(toss_file, tmp_path):
+    for option, bad in (("--pose-latency-ms", "60"), ("--pose-latency-ms", "60,10"), ("--pose-latency-ms", "a,b"),
+                        ("--control-latency-ms", "30,10")):
         r = umi_cli("wbc", "train", "--device", "cpu", "-t", str(toss_file), "-o", str(tmp_path / "r"),
-                    "--pose-latency-ms", bad, "--iterations", "1")
-        assert r.returncode != 0 and "--pose-latency-ms" in r.stderr and "0 <= LO <= HI" in r.stderr, r.stderr
+                    option, bad, "--iterations", "1")
+        assert r.returncode != 0 and option in r.stderr and "0 <= LO <= HI" in r.stderr, r.stderr
         assert not (tmp_path / "r").exists()
 
 

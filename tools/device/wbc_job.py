@@ -160,6 +160,7 @@ def train_and_eval(
         entropy_coef=ARGS.entropy_coef,
         init_std=ARGS.init_std,
         pose_latency_range_s=ARGS.pose_latency_range_s,
+        control_latency_range_s=ARGS.control_latency_range_s,
         step_graphs=ARGS.step_graphs,
         curriculum=ARGS.curriculum,
         reward_overrides=tuple(ARGS.reward),
@@ -195,7 +196,8 @@ def main(args) -> None:
     left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
     results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
     results["knobs"] = {"envs": args.envs, "entropy_coef": args.entropy_coef, "init_std": args.init_std,
-                        "pose_latency_ms": args.pose_latency_ms, "step_graphs": args.step_graphs,
+                        "pose_latency_ms": args.pose_latency_ms, "control_latency_ms": args.control_latency_ms,
+                        "step_graphs": args.step_graphs,
                         "pos_curriculum": args.pos_curriculum, "orn_curriculum": args.orn_curriculum,
                         "reward": args.reward}
     pack_run(run, args.name)
@@ -342,6 +344,8 @@ if __name__ == "__main__":
         q.add_argument("--init-std", type=float,
                        help=f"starting action noise std (default: the facts' {FACTS_INIT_STD})")
         q.add_argument("--pose-latency-ms", help="LO,HI: pose latency per episode in training (default: fixed 10)")
+        q.add_argument("--control-latency-ms",
+                       help="LO,HI: control latency per episode in training (default: fixed 20)")
         q.add_argument("--step-graphs", action="store_true", help="the env's torch phases as CUDA graphs")
         q.add_argument("--pos-curriculum", help="SIGMA:BELOW,...: position sigma levels (default: the facts')")
         q.add_argument("--orn-curriculum", help="SIGMA:BELOW,...: orientation sigma levels (default: the facts')")
@@ -351,11 +355,13 @@ if __name__ == "__main__":
     if args.job == "wait":
         sys.exit(wait_for_detached(args.timeout_s, None if args.wait_tag is None else [args.wait_tag]))
     # Checked before anything runs: a bad range found at training time would have spent the bench and the data.
-    from umi_wbc.train.config import curriculum_from_text, pose_latency_range_from_ms, rewards_with
+    from umi_wbc.train.config import curriculum_from_text, latency_range_from_ms, rewards_with
 
     try:
-        args.pose_latency_range_s = None if args.pose_latency_ms is None else pose_latency_range_from_ms(
+        args.pose_latency_range_s = None if args.pose_latency_ms is None else latency_range_from_ms(
             args.pose_latency_ms)
+        args.control_latency_range_s = None if args.control_latency_ms is None else latency_range_from_ms(
+            args.control_latency_ms, "--control-latency-ms")
         args.curriculum = curriculum_from_text(args.pos_curriculum, args.orn_curriculum)
         rewards_with(args.reward)
     except ValueError as exc:

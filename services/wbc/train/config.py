@@ -74,17 +74,22 @@ class Randomisation:
     # Pose latency per episode, uniform in this range (s), instead of EnvConfig.pose_latency_s; None = fixed (the
     # facts' 10 ms). A controller trained on exactly 10 ms fell at +50 ms on the bus (docs/wbc_service.md).
     pose_latency_range_s: tuple[float, float] | None = None
+    # Control latency per episode, uniform in this range (s), instead of EnvConfig.control_latency_s; None = fixed
+    # (the facts' 20 ms). The controller trained on exactly 20 ms tracks worse with less or more on the bus
+    # (docs/wbc_service.md, its control-latency sweep).
+    control_latency_range_s: tuple[float, float] | None = None
 
 
-def pose_latency_range_from_ms(text: str) -> tuple[float, float]:
-    """"LO,HI" in ms (the `--pose-latency-ms` of `umi wbc train` and tools/device/wbc_job.py) -> (low, high) in s
-    for Randomisation.pose_latency_range_s; ValueError with one sentence saying what to give."""
+def latency_range_from_ms(text: str, option: str = "--pose-latency-ms") -> tuple[float, float]:
+    """"LO,HI" in ms (the `--pose-latency-ms` / `--control-latency-ms` of `umi wbc train` and
+    tools/device/wbc_job.py) -> (low, high) in s for Randomisation's latency ranges; ValueError with one sentence
+    saying what to give."""
     try:
         lo, hi = (float(v) for v in text.split(","))
     except ValueError:
         lo = hi = -1.0
     if not 0.0 <= lo <= hi <= 500.0:
-        raise ValueError(f"--pose-latency-ms {text!r}: give LO,HI in ms with 0 <= LO <= HI <= 500, e.g. 0,60")
+        raise ValueError(f"{option} {text!r}: give LO,HI in ms with 0 <= LO <= HI <= 500, e.g. 0,60")
     return lo / 1000.0, hi / 1000.0
 
 

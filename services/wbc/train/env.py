@@ -5,7 +5,8 @@ Same MJCF and robot spec as the simulator service. MuJoCo Warp's arrays are shar
 are captured once into a CUDA graph on a GPU. On a CPU the same launches run directly (few envs: CI).
 
 Timing (facts/wbc-training.md): physics 5 ms, decimation 4 -> 50 Hz; the action issued at policy step t acts
-after control_latency_s (a buffer of past actions, chosen per physics substep); the observation sees the TCP pose
+after control_latency_s (a buffer of past actions, chosen per physics substep), or, with
+randomisation.control_latency_range_s, a latency drawn per episode; the observation sees the TCP pose
 pose_latency_s old (a record of TCP poses at physics resolution), or, with randomisation.pose_latency_range_s, a
 latency drawn per episode; preview targets are not delayed.
 """
@@ -111,13 +112,20 @@ class WbcEnv(VecEnv):
         self.q_lo, self.q_hi = rng[:, 0], rng[:, 1]
 
         # --- PD set-points per physics substep (control latency) -------------------------------------------
-        latency_steps = round(cfg.control_latency_s / self.physics_dt_s)
-        # The substep s of policy step t applies the action issued at policy step floor((t*dec + s - L) / dec):
-        # "lag" = how many policy steps back, the same for every t.
-        self._lags = [-((s - latency_steps) // cfg.decimation) for s in range(cfg.decimation)]
-        self.action_hist = torch.zeros(max(self._lags) + 1, n, nj, **f32)
+        ctl = cfg.randomisation.control_latency_range_s
+        if cfg.control_latency_s < 0.0 or (ctl is not None and not 0.0 <= ctl[0] <= ctl[1]):
+            raise ValueError(f"control_latency_s {cfg.control_latency_s}, randomisation.control_latency_range_s "
+                             f"{ctl}: give a latency >= 0 and a range (low, high) with 0 <= low <= high")
+        self._control_lag_range = ((round(ctl[0] / self.physics_dt_s), round(ctl[1] / self.physics_dt_s))
+                                   if ctl is not None else None)
+        fixed_control_lag = round(cfg.control_latency_s / self.physics_dt_s)
+        # Each env's control latency in physics steps; per episode if randomised, else the fixed one.
+        self.control_lag = torch.full((n,), fixed_control_lag, dtype=torch.long, device=self.device)
+        self._substeps_col = torch.arange(cfg.decimation, device=self.device).unsqueeze(1)
+        longest = self._control_lag_range[1] if self._control_lag_range else fixed_control_lag
+        self.action_hist = torch.zeros(-(-longest // cfg.decimation) + 1, n, nj, **f32)
         self.sub_targets = torch.zeros(cfg.decimation, n, nj, **f32)
-        self._lag_index = torch.tensor(self._lags, device=self.device)
+        self._lag_index = self._action_lags(self.control_lag)  # (decimation, n): updated in place at resets
         self.kp = self.kp_nominal.repeat(n, 1)
         self.kd = self.kd_nominal.repeat(n, 1)
         self._wp_targets = [wp.from_torch(self.sub_targets[s]) for s in range(cfg.decimation)]
@@ -313,14 +321,20 @@ class WbcEnv(VecEnv):
         self._after_step1(dones)
         return self._obs, reward, dones, {"time_outs": time_out, "log": log}
 
+    def _action_lags(self, control_lag: torch.Tensor) -> torch.Tensor:
+        """(decimation, n): how many policy steps back the action is that substep s of each env applies. Substep s
+        of policy step t applies the action issued at policy step floor((t * decimation + s - L) / decimation), L
+        the env's control latency in physics steps: the lag is the same for every t."""
+        return -torch.div(self._substeps_col - control_lag, self.cfg.decimation, rounding_mode="floor")
+
     def _apply_action(self, actions: torch.Tensor) -> None:
         cfg = self.cfg
         self.last_action.copy_(self.action)
         self.action.copy_(torch.nan_to_num(actions.clamp(-100.0, 100.0)))
         self.action_hist[1:] = self.action_hist[:-1].clone()
         self.action_hist[0] = self.action
-        # Each substep's target from the action its lag points at, for all substeps in one indexed op.
-        torch.add(self.default_q, self.action_hist[self._lag_index], alpha=self.spec.action_scale,
+        # Each substep's target from the action its lag points at, for all substeps and envs in one indexed op.
+        torch.add(self.default_q, self.action_hist[self._lag_index, self._env_ids], alpha=self.spec.action_scale,
                   out=self.sub_targets)
         self.tcp_pos_hist[: self._hist_new] = self.tcp_pos_hist[cfg.decimation:].clone()
         self.tcp_rot_hist[: self._hist_new] = self.tcp_rot_hist[cfg.decimation:].clone()
@@ -466,6 +480,11 @@ class WbcEnv(VecEnv):
                 lo, hi = self._pose_lag_range
                 lag = torch.randint(lo, hi + 1, (n,), generator=self._gen, device=self.device)
                 self.pose_lag.copy_(torch.where(mask, lag, self.pose_lag))
+            if self._control_lag_range is not None:
+                lo, hi = self._control_lag_range
+                lag = torch.randint(lo, hi + 1, (n,), generator=self._gen, device=self.device)
+                self.control_lag.copy_(torch.where(mask, lag, self.control_lag))
+                self._lag_index.copy_(self._action_lags(self.control_lag))
         else:
             self.kp_ratio.masked_fill_(m1, 1.0)
             self.kd_ratio.masked_fill_(m1, 1.0)

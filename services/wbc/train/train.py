@@ -41,10 +41,12 @@ def _runner_class():
 
 def make_env(trajectories: str | Path, variant: Variant, num_envs: int, device: str, seed: int = 0,
              pose_latency_range_s: tuple[float, float] | None = None, curriculum: Curriculum | None = None,
-             rewards: dict[str, RewardTerm] | None = None, **env_overrides) -> WbcEnv:
+             rewards: dict[str, RewardTerm] | None = None,
+             control_latency_range_s: tuple[float, float] | None = None, **env_overrides) -> WbcEnv:
     packed = TrajectorySet.load(trajectories).pack_torch(device)
     cfg = env_config(variant, num_envs=num_envs, seed=seed, **env_overrides)
     cfg.randomisation.pose_latency_range_s = pose_latency_range_s
+    cfg.randomisation.control_latency_range_s = control_latency_range_s
     if curriculum is not None:
         cfg.curriculum = curriculum
     if rewards is not None:
@@ -182,6 +184,7 @@ class _Knobs:
     pose_latency_range_s: tuple[float, float] | None = None
     curriculum: Curriculum | None = None
     rewards: dict[str, RewardTerm] | None = None  # the table --reward overrides apply to (None: the facts')
+    control_latency_range_s: tuple[float, float] | None = None
 
     def fill_from_recorded(self, resume: Path) -> None:
         """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
@@ -194,9 +197,10 @@ class _Knobs:
             self.entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
         if self.init_std is None:
             self.init_std = cfg["ppo"]["actor"]["distribution_cfg"]["init_std"]
-        if self.pose_latency_range_s is None:
-            recorded = cfg["env"]["randomisation"].get("pose_latency_range_s")
-            self.pose_latency_range_s = None if recorded is None else tuple(recorded)
+        for name in ("pose_latency_range_s", "control_latency_range_s"):
+            recorded = cfg["env"]["randomisation"].get(name)
+            if getattr(self, name) is None and recorded is not None:
+                setattr(self, name, tuple(recorded))
         if self.curriculum is None:
             self.curriculum = Curriculum(**_tuples(cfg["env"]["curriculum"]))
         if self.rewards is None:
@@ -226,7 +230,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
           num_steps_per_env: int = 24, fast: bool = True, max_wall_s: float | None = None,
           progress=None, entropy_coef: float | None = None, init_std: float | None = None,
           pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False,
-          curriculum: Curriculum | None = None, reward_overrides: tuple[str, ...] = ()) -> dict:
+          curriculum: Curriculum | None = None, reward_overrides: tuple[str, ...] = (),
+          control_latency_range_s: tuple[float, float] | None = None) -> dict:
     """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
@@ -234,6 +239,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     entropy_coef / init_std: None keeps ppo_config's (the facts') values, or a resumed run's (its config.json
     records what ran).
     pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms).
+    control_latency_range_s: each episode's control latency drawn from this range (None: the facts' fixed 20 ms).
     step_graphs: the env's torch phases as CUDA graphs (WbcEnv.capture_step_graphs; CUDA only).
     curriculum: the sigma levels (None: the facts', or a resumed run's; a resumed run at a level past the end of
     shorter ones goes on at their last).
@@ -243,12 +249,14 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     dist.init(device, rank)
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
-    knobs = _Knobs(entropy_coef, init_std, pose_latency_range_s, curriculum)
+    knobs = _Knobs(entropy_coef, init_std, pose_latency_range_s, curriculum,
+                   control_latency_range_s=control_latency_range_s)
     if resume is not None:
         knobs.fill_from_recorded(Path(resume))
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
                    pose_latency_range_s=knobs.pose_latency_range_s, curriculum=knobs.curriculum,
-                   rewards=rewards_with(reward_overrides, knobs.rewards))
+                   rewards=rewards_with(reward_overrides, knobs.rewards),
+                   control_latency_range_s=knobs.control_latency_range_s)
     if step_graphs:
         env.capture_step_graphs()
     ppo_knobs = {k: v for k, v in (("entropy_coef", knobs.entropy_coef), ("init_std", knobs.init_std)) if v is not None}

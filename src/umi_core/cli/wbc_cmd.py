@@ -15,7 +15,7 @@ from umi_wbc.train.config import (
     FACTS_ENTROPY_COEF,
     FACTS_INIT_STD,
     curriculum_from_text,
-    pose_latency_range_from_ms,
+    latency_range_from_ms,
     rewards_with,
 )
 from umi_wbc.train.variants import VARIANTS
@@ -46,6 +46,9 @@ def train(
     pose_latency_ms: Annotated[str | None, typer.Option(help="LO,HI: each episode's pose latency drawn from "
                                                              "this range, ms (default: the facts' fixed 10)")]
     = None,
+    control_latency_ms: Annotated[str | None, typer.Option(help="LO,HI: each episode's control latency drawn "
+                                                                "from this range, ms (default: the facts' fixed "
+                                                                "20)")] = None,
     pos_curriculum: Annotated[str | None, typer.Option(help="SIGMA:BELOW,...: the position sigma levels (m^2), "
                                                             "each entered when the error EMA (m) is below BELOW "
                                                             "(default: the facts')")] = None,
@@ -66,7 +69,9 @@ def train(
     if step_graphs and not device.startswith("cuda"):
         fail(f"--step-graphs are CUDA graphs: use a --device cuda:N, or leave them off on {device}")
     try:
-        pose_latency_range_s = None if pose_latency_ms is None else pose_latency_range_from_ms(pose_latency_ms)
+        pose_latency_range_s = None if pose_latency_ms is None else latency_range_from_ms(pose_latency_ms)
+        control_latency_range_s = (None if control_latency_ms is None
+                                   else latency_range_from_ms(control_latency_ms, "--control-latency-ms"))
         curriculum = curriculum_from_text(pos_curriculum, orn_curriculum)
         if reward:  # checks the texts (imports torch: only when given)
             rewards_with(reward)
@@ -107,7 +112,8 @@ def train(
                                max_wall_s=None if minutes is None else minutes * 60.0,
                                progress=progress, entropy_coef=entropy_coef, init_std=init_std,
                                pose_latency_range_s=pose_latency_range_s, step_graphs=step_graphs,
-                               curriculum=curriculum, reward_overrides=tuple(reward or ()))
+                               curriculum=curriculum, reward_overrides=tuple(reward or ()),
+                               control_latency_range_s=control_latency_range_s)
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if not rank.main:
