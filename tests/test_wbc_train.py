@@ -474,3 +474,24 @@ def test_training_curves_take_the_resumed_chunks_rows_of_iterations_a_killed_chu
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert [(r["it"], r["pos_err_m"]) for r in read_metrics(tmp_path)] == [(0, 0.5), (1, 0.4), (2, 0.3), (3, 0.2),
                                                                            (4, 0.1)]
+
+
+def test_a_run_trained_in_chunks_writes_one_tensorboard_events_file(toss_file, tmp_path, monkeypatch):
+    from umi_wbc.train import train as train_module
+
+    def one_iteration_chunks(**kwargs):  # a chunk (and a rsl-rl learn() call) per iteration
+        return {**ppo_config(**kwargs), "save_interval": 1}
+
+    ppo_config = train_module.ppo_config
+    monkeypatch.setattr(train_module, "ppo_config", one_iteration_chunks)
+    train_module.train(toss_file, tmp_path / "run", iterations=3, num_envs=2, device="cpu", num_steps_per_env=4)
+    run = tmp_path / "run"
+    assert {p.name for p in run.glob("model_*.pt")} >= {"model_0.pt", "model_1.pt", "model_2.pt"}  # three chunks
+    events = list(run.glob("events.out.tfevents.*"))
+    assert len(events) == 1  # rsl-rl alone opens one writer per learn() call
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    written = EventAccumulator(str(events[0]))
+    written.Reload()  # and the one writer went on through every chunk, to the end
+    assert [e.step for e in written.Scalars(written.Tags()["scalars"][0])] == [0, 1, 2]
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == 3

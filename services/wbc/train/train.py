@@ -175,6 +175,27 @@ def _save_curriculum_with_checkpoints(runner, env: WbcEnv) -> None:
     runner.save = save_with_curriculum
 
 
+def _one_log_writer_for_all_chunks(runner):
+    """rsl-rl's learn() opens a new TensorBoard writer (a new events file) and stores the code state at every
+    call, and train() calls it once per chunk of save_interval iterations: a 1351-iteration run left 28 events
+    files, 2.3 MB of its 8.2 MB archive. The first chunk's writer serves them all; returns what closes it."""
+    lg = runner.logger
+    init, stop = lg.init_logging_writer, lg.stop_logging_writer
+
+    def init_once() -> None:
+        if lg.writer is None:
+            init()
+
+    def close() -> None:
+        stop()  # a LogWriter's own end (W&B, Neptune); nothing for TensorBoard's SummaryWriter
+        if hasattr(lg.writer, "close"):
+            lg.writer.close()
+
+    lg.writer = None
+    lg.init_logging_writer, lg.stop_logging_writer = init_once, lambda: None
+    return close
+
+
 @dataclass
 class _Knobs:
     """What a run trains with beyond its variant; None: the facts' value, or a resumed run's recorded one."""
@@ -270,6 +291,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     runner = _runner_class()(env, train_cfg, log_dir=str(out_dir) if rank.main else None, device=device)
     log = _IterationLog(runner, out_dir / "metrics.jsonl" if rank.main else None, iterations, progress, rank)
     _save_curriculum_with_checkpoints(runner, env)
+    close_log_writer = _one_log_writer_for_all_chunks(runner)
     if resume is not None:
         infos = runner.load(str(resume), map_location=device)  # a run may continue on another device
         runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
@@ -291,6 +313,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
             break
     if log.file is not None:
         log.file.close()
+    close_log_writer()
     wall_s = time.perf_counter() - t0
     earlier_wall_s = _earlier_wall_s(resume)
     total_wall_s = None if earlier_wall_s is None else earlier_wall_s + wall_s
