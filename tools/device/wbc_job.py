@@ -358,10 +358,8 @@ if __name__ == "__main__":
     from umi_wbc.train.config import curriculum_from_text, latency_range_from_ms, rewards_with
 
     try:
-        args.pose_latency_range_s = None if args.pose_latency_ms is None else latency_range_from_ms(
-            args.pose_latency_ms)
-        args.control_latency_range_s = None if args.control_latency_ms is None else latency_range_from_ms(
-            args.control_latency_ms, "--control-latency-ms")
+        args.pose_latency_range_s = latency_range_from_ms(args.pose_latency_ms)
+        args.control_latency_range_s = latency_range_from_ms(args.control_latency_ms, "--control-latency-ms")
         args.curriculum = curriculum_from_text(args.pos_curriculum, args.orn_curriculum)
         rewards_with(args.reward)
     except ValueError as exc:

@@ -80,10 +80,12 @@ class Randomisation:
     control_latency_range_s: tuple[float, float] | None = None
 
 
-def latency_range_from_ms(text: str, option: str = "--pose-latency-ms") -> tuple[float, float]:
+def latency_range_from_ms(text: str | None, option: str = "--pose-latency-ms") -> tuple[float, float] | None:
     """"LO,HI" in ms (the `--pose-latency-ms` / `--control-latency-ms` of `umi wbc train` and
-    tools/device/wbc_job.py) -> (low, high) in s for Randomisation's latency ranges; ValueError with one sentence
-    saying what to give."""
+    tools/device/wbc_job.py) -> (low, high) in s for Randomisation's latency ranges, None for None (the option not
+    given: the facts' fixed latency); ValueError with one sentence saying what to give."""
+    if text is None:
+        return None
     try:
         lo, hi = (float(v) for v in text.split(","))
     except ValueError:

@@ -191,7 +191,6 @@ def _one_log_writer_for_all_chunks(runner):
         if hasattr(lg.writer, "close"):
             lg.writer.close()
 
-    lg.writer = None
     lg.init_logging_writer, lg.stop_logging_writer = init_once, lambda: None
     return close
 

@@ -69,9 +69,8 @@ def train(
     if step_graphs and not device.startswith("cuda"):
         fail(f"--step-graphs are CUDA graphs: use a --device cuda:N, or leave them off on {device}")
     try:
-        pose_latency_range_s = None if pose_latency_ms is None else latency_range_from_ms(pose_latency_ms)
-        control_latency_range_s = (None if control_latency_ms is None
-                                   else latency_range_from_ms(control_latency_ms, "--control-latency-ms"))
+        pose_latency_range_s = latency_range_from_ms(pose_latency_ms)
+        control_latency_range_s = latency_range_from_ms(control_latency_ms, "--control-latency-ms")
         curriculum = curriculum_from_text(pos_curriculum, orn_curriculum)
         if reward:  # checks the texts (imports torch: only when given)
             rewards_with(reward)
