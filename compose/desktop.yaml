@@ -24,6 +24,11 @@ services:
     params:
       checkpoint: runs/policy/latest.ckpt   # `umi policy train`'s, or a UMI checkpoint (`umi policy inspect` it)
       device: cuda:0                        # the CPU if CUDA is absent
+      # The sampling loop as a CUDA graph over a TorchInductor-compiled copy, TF32 matmuls: 13.2 ms inference,
+      # 43 ms observation -> trajectory at UMI's size on an H100, against 31 / 61 ms for the plain graph (the
+      # server's default, which needs no compiler; docs/policy.md). Compiling adds ~30 s to the warm-up.
+      optimize: cuda_graph_compiled
+      tf32: true
   recorder:
     host: desktop
     run: umi_core.record:RecorderService

@@ -34,3 +34,12 @@ def test_bench_cli_prints_latencies_and_the_end_to_end_path(tmp_path):
     e = r["e2e"]
     assert e["chunks"] > 0 and e["e2e_p50_ms"] > 0 and e["server_infer_p50_ms"] > 0
     assert json.loads((tmp_path / "bench.json").read_text())["ddim_steps"] == 16
+
+
+def test_a_server_that_dies_in_the_end_to_end_bench_says_why():
+    # Its output comes with the error: on the GPU machine a server crash read only "the policy server exited".
+    from umi_policy.bench import e2e_bench
+
+    policy = bench_policy("none", horizon=16, down_dims=(32, 64), device="cpu")
+    with pytest.raises(RuntimeError, match="the policy server exited; its output ends:.*optimize"):
+        e2e_bench(policy, seconds=1.0, optimize="no_such_mode")

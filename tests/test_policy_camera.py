@@ -114,3 +114,15 @@ def test_the_cuda_graph_replays_the_eager_sampler(encoder):
         a = eager(obs, torch.Generator(DEVICE).manual_seed(k))
         b = graph(obs, torch.Generator(DEVICE).manual_seed(k))
         assert torch.allclose(a, b, atol=1e-4), float((a - b).abs().max())
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="a CUDA graph needs a GPU")
+def test_a_compiled_sampler_builds_over_a_policy_that_never_sampled():
+    # The server's path: a freshly loaded policy straight into the compiled graph. compiled_copy deep-copies the
+    # policy, so the DDIM steps must be set on the copy's scheduler (an H100 run of the server failed on exactly
+    # this: "Number of inference steps is 'None'"), not the original's, which the eager sampler had set before.
+    policy = camera_policy(SMALL_CNN).eval()
+    obs = example_obs(policy)
+    compiled = Sampler(policy, obs, graph=True, compiled=True, tf32=True)
+    a = compiled(obs, torch.Generator(DEVICE).manual_seed(0))
+    assert a.shape == (1, policy.cfg.horizon, policy.cfg.action_dim) and torch.isfinite(a).all()

@@ -173,8 +173,11 @@ def e2e_bench(policy: DiffusionPolicy, seconds: float = 10.0, optimize: str = "c
                                           frequency_hz=12.0))
         policy.to(device)
         params = {"checkpoint": str(ckpt), "device": device, "task": "toss", "optimize": optimize, "tf32": tf32}
-        with server_process(Path(tmp), params, logs) as (bus, proc):
-            got = _e2e_run(policy, bus, proc, seconds)
+        try:
+            with server_process(Path(tmp), params, logs) as (bus, proc):
+                got = _e2e_run(policy, bus, proc, seconds)
+        except RuntimeError as exc:  # the server's own output says why it stopped or stalled
+            raise RuntimeError(f"{exc}; its output ends: {''.join(logs)[-1500:]}") from exc
     server = got.pop("server")
     return {"chunks": len(got["latencies"]), "chunks_per_s": len(got["latencies"]) / seconds,
             **{f"e2e_{k}": v for k, v in _pct(got["latencies"]).items()},

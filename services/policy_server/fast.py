@@ -103,7 +103,8 @@ class Sampler:
         if graph and self.device.type != "cuda":
             raise ValueError("a CUDA graph needs the policy on a CUDA device")
         self.graph, self.bf16 = graph, bf16
-        self._steps = policy.timesteps(self.device)  # on the device before any capture
+        # The copy's own scheduler: compiled_copy deep-copies the policy, and the loop steps the copy's.
+        self._steps = self.policy.timesteps(self.device)  # on the device before any capture
         batch = next(iter(example_obs.values())).shape[0]
         self._noise_shape = (batch, policy.cfg.horizon, policy.cfg.action_dim)
         if graph:
