@@ -1,5 +1,6 @@
-"""Whether MuJoCo renders offscreen with EGL on this machine (the GPU machine may or may not have a working
-EGL): a tiny scene rendered in a child process, so that a failing driver cannot take the job down."""
+"""Whether MuJoCo renders offscreen with EGL on this machine (the GPU machine has the NVIDIA driver's EGL vendor
+library but no GL loaders until `.dev/gl`'s packages are unpacked: tools/device/policy_carry.sh): a tiny scene
+rendered in a child process, so that a failing driver cannot take the job down."""
 
 from __future__ import annotations
 

@@ -5,6 +5,8 @@
 # (git-ignored, so it travels only where a call names it):
 #   .dev/whl/     diffusers and what it needs beyond the machine's torch/timm, and the UMI dataset's zarr stack
 #   .dev/demosA/  .dev/demosB/   the two parts of toss96_64.zarr.zip (cat them back together there)
+#   .dev/gl/      the GL loader packages (glvnd, EGL, Vulkan; 0.4 MB) that let MuJoCo render with EGL there:
+#                 `for f in .dev/gl/*.deb; do dpkg -x $f /; done; ldconfig` at the start of each call carrying them
 # Usage: bash tools/device/policy_carry.sh [--no-demos]   (needs `make venv` first; ~3 minutes on a 2-core VM)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -23,6 +25,15 @@ rm -rf .dev/whl && mkdir -p .dev/whl
 "$PY" -m pip download -q --only-binary=:all: --no-deps --python-version 3.12 --implementation cp --abi cp312 \
   --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform any -d .dev/whl "${specs[@]}"
 echo "wheels: $(ls .dev/whl | wc -l) files, $(du -sh .dev/whl | cut -f1) in .dev/whl"
+
+# The machine's NVIDIA driver brings EGL's vendor library but not the loaders (without them the job's EGL probe
+# failed there on 2026-12-13; with them it rendered on an H100 on 2026-12-23). amd64 packages, whatever this host.
+rm -rf .dev/gl && mkdir -p .dev/gl /tmp/umi-apt-amd64/partial
+apt_amd64=(-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/umi-apt-amd64)
+apt-get -q "${apt_amd64[@]}" update > /dev/null
+(cd .dev/gl && apt-get -q "${apt_amd64[@]}" download libvulkan1 libegl1 libglvnd0 libopengl0 libgl1 libglx0 \
+  libgles2 > /dev/null)
+echo "GL loaders: $(ls .dev/gl | wc -l) packages, $(du -sh .dev/gl | cut -f1) in .dev/gl"
 
 if [ "${1:-}" != "--no-demos" ]; then
   rm -rf .dev/demos .dev/demosA .dev/demosB && mkdir -p .dev/demos .dev/demosA .dev/demosB

@@ -11,7 +11,9 @@ writes $OUT/policy_train.json (the demos' size and rendering time, the training 
 $OUT/metrics.jsonl. The checkpoint stays on the machine (UMI's U-Net alone is 340 MB); `--return-checkpoint`
 brings a serving copy back (EMA weights in fp16, in parts of 15 MiB: `cat policy.ckpt.* > policy.ckpt`; the
 CPU-trained blind toss checkpoint went from 74 MB to 9.4 MB and `umi policy eval` read the same errors from it).
-Rendering needs EGL there: the job tries it first and says so if it does not work (it did not on 2026-12-13);
+Rendering needs EGL there: the job tries it first and says so if it does not work (it did not on 2026-12-13;
+with the GL loaders carried, `.dev/gl` from tools/device/policy_carry.sh unpacked by `for f in .dev/gl/*.deb; do
+dpkg -x $f /; done; ldconfig` at the start of the call, the probe rendered on an H100 on 2026-12-23);
 `--demos PATH` trains on a dataset carried there instead (the image size is the dataset's). Rendered here for that:
     umi policy demos -o .dev/demos/toss96_36.zarr.zip --kind toss --count 36 --image-px 96 --workers 2
 (56 MiB: under a call's 64 MiB carry; .dev/ is git-ignored), carried in a call of its own before the bundle's:
