@@ -228,6 +228,12 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert nominal.returncode == 0, nominal.stderr
     n = json.loads(nominal.stdout.strip().splitlines()[-1])
     assert r["randomised"] is True and n["randomised"] is False and n["pos_err_cm"] != r["pos_err_cm"]
+    # --action-noise-std: the same nominal episodes with training's action noise: other errors, the std recorded.
+    noisy = umi_cli("wbc", "eval", "-c", str(tmp_path / "run"), "-t", str(toss_file), "--episodes", "2",
+                    "--seconds", "0.3", "--nominal", "--action-noise-std", "0.5", "--json", timeout_s=300)
+    assert noisy.returncode == 0, noisy.stderr
+    z = json.loads(noisy.stdout.strip().splitlines()[-1])
+    assert z["action_noise_std"] == 0.5 and n["action_noise_std"] == 0.0 and z["pos_err_cm"] != n["pos_err_cm"]
     bad = umi_cli("wbc", "eval", "-c", str(tmp_path / "nothing"), "-t", str(toss_file), "--json")
     assert bad.returncode != 0 and "controller.json" in bad.stderr
 

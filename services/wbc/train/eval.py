@@ -31,9 +31,13 @@ TARGET_SPEED_BANDS_MPS = (0.0, 0.1, 0.5, 1.5, math.inf)
 
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
-             seed: int = 1, episode_s: float = 17.0, randomise: bool = True, progress=None) -> dict:
+             seed: int = 1, episode_s: float = 17.0, randomise: bool = True, progress=None,
+             action_noise_std: float = 0.0) -> dict:
     """``randomise=False``: the nominal robot from the nominal start (no domain randomisation, no initial noise):
-    the controller's own precision, without what drawn gains, masses, friction and start poses add."""
+    the controller's own precision, without what drawn gains, masses, friction and start poses add.
+    ``action_noise_std``: Gaussian noise of this std (in action units, before the action scale) added to every
+    action, as PPO's rollouts sample it: the controller as it was trained, not as it is deployed (its mean);
+    a run's last std is ``action_std`` in its metrics.jsonl (one value for all joints here)."""
     spec = load_spec()
     ctrl = load_controller(controller_dir, spec)
     policy = ctrl.policy.to(device)
@@ -52,10 +56,13 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     band_err = torch.zeros(len(bands) - 1, device=env.device)
     band_steps = torch.zeros(len(bands) - 1, device=env.device)
     prev_target = None
+    noise = torch.Generator(device=env.device).manual_seed(seed)
     obs = env.get_observations()
     for k in range(env.max_episode_length):
         with torch.inference_mode():
             action = policy(obs["actor"])
+        if action_noise_std > 0.0:
+            action = action + action_noise_std * torch.randn(action.shape, generator=noise, device=env.device)
         obs, _, dones, _ = env.step(action.clone())
         pos_sum += torch.where(alive, env.step_pos_err_m, 0.0)
         orn_sum += torch.where(alive, env.step_orn_err_rad, 0.0)
@@ -96,6 +103,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
                                     band_steps.tolist(), strict=True)},
         "episodes": episodes,
         "randomised": randomise,
+        "action_noise_std": action_noise_std,
         "episode_s": episode_s,
         "device": device,
         "controller": str(controller_dir),

@@ -134,6 +134,9 @@ def evaluate(
     seed: int = 1,
     randomise: Annotated[bool, typer.Option("--randomise/--nominal", help="the paper's domain randomisation, or "
                                             "the nominal robot (the controller's own precision)")] = True,
+    action_noise_std: Annotated[float, typer.Option(min=0.0, help="Gaussian noise of this std on every action "
+                                                    "(action units), as in training's rollouts; 0: the mean, as "
+                                                    "deployed")] = 0.0,
     as_json: JsonOpt = False,
 ) -> None:
     """Paper protocol: pos err (cm), orn err (deg), survival (%), power (W)."""
@@ -150,7 +153,7 @@ def evaluate(
         with Progress(console=console, transient=True, disable=as_json) as bar:
             task = bar.add_task(f"{episodes} episodes", total=None)
             result = run_eval(checkpoint, trajectories, episodes=episodes, device=device, seed=seed,
-                              episode_s=seconds, randomise=randomise,
+                              episode_s=seconds, randomise=randomise, action_noise_std=action_noise_std,
                               progress=lambda k, n: bar.update(task, completed=k, total=n))
     except (TrajectoryFormatError, LayoutMismatch, FileNotFoundError) as exc:
         fail(str(exc))
