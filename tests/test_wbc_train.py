@@ -234,6 +234,24 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert noisy.returncode == 0, noisy.stderr
     z = json.loads(noisy.stdout.strip().splitlines()[-1])
     assert z["action_noise_std"] == 0.5 and n["action_noise_std"] == 0.0 and z["pos_err_cm"] != n["pos_err_cm"]
+    # Settled steps: every previewed target within 2 mm of the current one. A still target: all steps, and
+    # their error is the whole error; a target moving at 0.3 m/s: none.
+    from umi_traj.trajset import TrajectorySet, default_meta
+    from umi_wbc.train.eval import evaluate
+
+    t = np.arange(0.0, 3.0, 0.005)
+    q = np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1))
+    for speed_mps, settled_pct in ((0.0, 100.0), (0.3, 0.0)):
+        path = tmp_path / f"line_{speed_mps}.npz"
+        pos = np.stack([speed_mps * t, 0 * t, 0 * t], axis=-1)
+        TrajectorySet.from_trajectories([(t, pos, q, 0 * t)], default_meta("test", "test", 200.0)).save(path)
+        e = evaluate(tmp_path / "run", path, episodes=2, episode_s=0.3, randomise=False)
+        assert e["settled"]["steps_pct"] == pytest.approx(settled_pct), speed_mps
+        if settled_pct:
+            assert e["settled"]["pos_err_cm"] == pytest.approx(e["pos_err_cm"], rel=1e-5)
+            assert e["settled"]["pos_bias_cm"] == pytest.approx(e["pos_bias_cm"], abs=2e-3)
+        else:
+            assert e["settled"]["pos_err_cm"] is None
     bad = umi_cli("wbc", "eval", "-c", str(tmp_path / "nothing"), "-t", str(toss_file), "--json")
     assert bad.returncode != 0 and "controller.json" in bad.stderr
 

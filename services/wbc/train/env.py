@@ -277,6 +277,11 @@ class WbcEnv(VecEnv):
         pos, quat, _ = self.traj.lookup_index(self.traj_id, index)
         return self._in_task(pos, quat)
 
+    def preview_target_pos_m(self) -> torch.Tensor:
+        """(N, M, 3) target positions at the layout's target times from now, task frame: what the next
+        observation previews (umi wbc eval's settled steps)."""
+        return self._targets_ahead(self._preview_offsets)[..., :3, 3]
+
     def _in_task(self, pos: torch.Tensor, quat: torch.Tensor) -> torch.Tensor:
         """Trajectory poses (N, M, 3) + (N, M, 4) -> (N, M, 4, 4) in the task frame (transports move it)."""
         return self.task_offset.unsqueeze(1) @ se3(quat_to_mat(quat), pos)

@@ -28,6 +28,9 @@ from umi_wbc.train.env import WbcEnv
 
 # Bands of the target's speed for the error breakdown, m/s (holding still, slow motion, moving, a toss's throw).
 TARGET_SPEED_BANDS_MPS = (0.0, 0.1, 0.5, 1.5, math.inf)
+# A step is settled when every previewed target (the layout's times, up to +1 s) lies this close to the current
+# one: nothing to anticipate, so what error is left there is the controller's static precision.
+SETTLED_WITHIN_M = 0.002
 
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
@@ -55,6 +58,8 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     bands = torch.tensor(TARGET_SPEED_BANDS_MPS, device=env.device)
     band_err = torch.zeros(len(bands) - 1, device=env.device)
     band_steps = torch.zeros(len(bands) - 1, device=env.device)
+    settled_err, settled_steps = torch.zeros((), device=env.device), torch.zeros((), device=env.device)
+    settled_bias = torch.zeros(3, device=env.device)
     prev_target = None
     noise = torch.Generator(device=env.device).manual_seed(seed)
     obs = env.get_observations()
@@ -76,6 +81,11 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             band_err.index_add_(0, band, torch.where(alive, env.step_pos_err_m, 0.0))
             band_steps.index_add_(0, band, alive.float())
         prev_target = target
+        settled = alive & ((env.preview_target_pos_m() - target.unsqueeze(1)).norm(dim=-1).amax(-1)
+                           < SETTLED_WITHIN_M)
+        settled_err += torch.where(settled, env.step_pos_err_m, 0.0).sum()
+        settled_bias += torch.where(settled.unsqueeze(-1), env.step_tcp_pos_m - target, 0.0).sum(0)
+        settled_steps += settled.sum()
         # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
         alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
         if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
@@ -101,6 +111,10 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
                                "pos_err_cm": float(e / c * 100.0) if c > 0 else None}
             for lo, hi, e, c in zip(TARGET_SPEED_BANDS_MPS[:-1], TARGET_SPEED_BANDS_MPS[1:], band_err.tolist(),
                                     band_steps.tolist(), strict=True)},
+        # Where the whole preview stands still (SETTLED_WITHIN_M): error and mean offset, share of all steps.
+        "settled": {"steps_pct": float(settled_steps / n * 100.0),
+                    "pos_err_cm": float(settled_err / settled_steps * 100.0) if settled_steps > 0 else None,
+                    "pos_bias_cm": [round(float(v), 3) for v in settled_bias / settled_steps.clamp(min=1) * 100.0]},
         "episodes": episodes,
         "randomised": randomise,
         "action_noise_std": action_noise_std,
