@@ -166,6 +166,11 @@ def evaluate(
                       for band, b in result["pos_err_cm_by_target_speed"].items() if b["pos_err_cm"] is not None)
     bias = ", ".join(f"{v:+.2f}" for v in result["pos_bias_cm"])
     console.print(f"pos err by target speed: {bands}; mean offset TCP - target (x, y, z) {bias} cm")
+    settled = result["settled"]
+    if settled["pos_err_cm"] is not None:
+        offset = ", ".join(f"{v:+.2f}" for v in settled["pos_bias_cm"])
+        console.print(f"settled (the whole preview still, {settled['steps_pct']:.0f} % of steps): pos err "
+                      f"{settled['pos_err_cm']:.2f} cm, mean offset {offset} cm")
 
 
 @wbc_app.command()
