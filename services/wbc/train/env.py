@@ -277,10 +277,10 @@ class WbcEnv(VecEnv):
         pos, quat, _ = self.traj.lookup_index(self.traj_id, index)
         return self._in_task(pos, quat)
 
-    def preview_target_pos_m(self) -> torch.Tensor:
-        """(N, M, 3) target positions at the layout's target times from now, task frame: what the next
-        observation previews (umi wbc eval's settled steps)."""
-        return self._targets_ahead(self._preview_offsets)[..., :3, 3]
+    def target_pos_at_m(self, offsets_s: torch.Tensor) -> torch.Tensor:
+        """(N, M, 3) target positions at the episode's time plus ``offsets_s`` (M,), task frame, whatever the
+        controller previews (umi wbc eval's settled steps)."""
+        return self._targets_ahead((offsets_s, None))[..., :3, 3]
 
     def _in_task(self, pos: torch.Tensor, quat: torch.Tensor) -> torch.Tensor:
         """Trajectory poses (N, M, 3) + (N, M, 4) -> (N, M, 4, 4) in the task frame (transports move it)."""

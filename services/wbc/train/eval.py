@@ -28,9 +28,11 @@ from umi_wbc.train.env import WbcEnv
 
 # Bands of the target's speed for the error breakdown, m/s (holding still, slow motion, moving, a toss's throw).
 TARGET_SPEED_BANDS_MPS = (0.0, 0.1, 0.5, 1.5, math.inf)
-# A step is settled when every previewed target (the layout's times, up to +1 s) lies this close to the current
-# one: nothing to anticipate, so what error is left there is the controller's static precision.
-SETTLED_WITHIN_M = 0.002
+# A step is settled when the target lies within SETTLED_WITHIN_M of its current place over the whole window
+# (sampled every SETTLED_STEP_S): nothing to catch up with or to anticipate, so the error left there is the
+# controller's static precision. The window is the trajectory's, not the controller's preview, so that
+# variants with other target times (no_preview) are judged on the same steps.
+SETTLED_WINDOW_S, SETTLED_STEP_S, SETTLED_WITHIN_M = (-0.1, 1.0), 0.05, 0.002
 
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
@@ -60,6 +62,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     band_steps = torch.zeros(len(bands) - 1, device=env.device)
     settled_err, settled_steps = torch.zeros((), device=env.device), torch.zeros((), device=env.device)
     settled_bias = torch.zeros(3, device=env.device)
+    window_s = torch.arange(SETTLED_WINDOW_S[0], SETTLED_WINDOW_S[1] + 1e-9, SETTLED_STEP_S, device=env.device)
     prev_target = None
     noise = torch.Generator(device=env.device).manual_seed(seed)
     obs = env.get_observations()
@@ -81,7 +84,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             band_err.index_add_(0, band, torch.where(alive, env.step_pos_err_m, 0.0))
             band_steps.index_add_(0, band, alive.float())
         prev_target = target
-        settled = alive & ((env.preview_target_pos_m() - target.unsqueeze(1)).norm(dim=-1).amax(-1)
+        settled = alive & ((env.target_pos_at_m(window_s) - target.unsqueeze(1)).norm(dim=-1).amax(-1)
                            < SETTLED_WITHIN_M)
         settled_err += torch.where(settled, env.step_pos_err_m, 0.0).sum()
         settled_bias += torch.where(settled.unsqueeze(-1), env.step_tcp_pos_m - target, 0.0).sum(0)
@@ -111,7 +114,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
                                "pos_err_cm": float(e / c * 100.0) if c > 0 else None}
             for lo, hi, e, c in zip(TARGET_SPEED_BANDS_MPS[:-1], TARGET_SPEED_BANDS_MPS[1:], band_err.tolist(),
                                     band_steps.tolist(), strict=True)},
-        # Where the whole preview stands still (SETTLED_WITHIN_M): error and mean offset, share of all steps.
+        # Where the target stands still over SETTLED_WINDOW_S: error and mean offset, share of all steps.
         "settled": {"steps_pct": float(settled_steps / n * 100.0),
                     "pos_err_cm": float(settled_err / settled_steps * 100.0) if settled_steps > 0 else None,
                     "pos_bias_cm": [round(float(v), 3) for v in settled_bias / settled_steps.clamp(min=1) * 100.0]},
