@@ -112,17 +112,9 @@ class WbcEnv(VecEnv):
         self.q_lo, self.q_hi = rng[:, 0], rng[:, 1]
 
         # --- PD set-points per physics substep (control latency) -------------------------------------------
-        ctl = cfg.randomisation.control_latency_range_s
-        if cfg.control_latency_s < 0.0 or (ctl is not None and not 0.0 <= ctl[0] <= ctl[1]):
-            raise ValueError(f"control_latency_s {cfg.control_latency_s}, randomisation.control_latency_range_s "
-                             f"{ctl}: give a latency >= 0 and a range (low, high) with 0 <= low <= high")
-        self._control_lag_range = ((round(ctl[0] / self.physics_dt_s), round(ctl[1] / self.physics_dt_s))
-                                   if ctl is not None else None)
-        fixed_control_lag = round(cfg.control_latency_s / self.physics_dt_s)
-        # Each env's control latency in physics steps; per episode if randomised, else the fixed one.
-        self.control_lag = torch.full((n,), fixed_control_lag, dtype=torch.long, device=self.device)
+        self.control_lag, self._control_lag_range, longest = self._lag_steps(
+            "control", cfg.control_latency_s, cfg.randomisation.control_latency_range_s, n)
         self._substeps_col = torch.arange(cfg.decimation, device=self.device).unsqueeze(1)
-        longest = self._control_lag_range[1] if self._control_lag_range else fixed_control_lag
         self.action_hist = torch.zeros(-(-longest // cfg.decimation) + 1, n, nj, **f32)
         self.sub_targets = torch.zeros(cfg.decimation, n, nj, **f32)
         self._lag_index = self._action_lags(self.control_lag)  # (decimation, n): updated in place at resets
@@ -135,18 +127,10 @@ class WbcEnv(VecEnv):
 
         # --- TCP pose record (pose latency): (H + 1) x decimation slots at physics resolution, the newest
         # decimation written by the physics of each step; H policy steps of history cover the longest latency.
-        lat = cfg.randomisation.pose_latency_range_s
-        if lat is not None and not 0.0 <= lat[0] <= lat[1]:
-            raise ValueError(f"randomisation.pose_latency_range_s {lat}: give (low, high) with 0 <= low <= high")
-        if cfg.pose_latency_s < 0.0:
-            raise ValueError(f"pose_latency_s {cfg.pose_latency_s}: a latency cannot be negative")
-        self._pose_lag_range = ((round(lat[0] / self.physics_dt_s), round(lat[1] / self.physics_dt_s))
-                                if lat is not None else None)
-        fixed_lag = round(cfg.pose_latency_s / self.physics_dt_s)
-        max_lag = self._pose_lag_range[1] if self._pose_lag_range else fixed_lag
+        self.pose_lag, self._pose_lag_range, max_lag = self._lag_steps(
+            "pose", cfg.pose_latency_s, cfg.randomisation.pose_latency_range_s, n)
         history = max(1, -(-max_lag // cfg.decimation))
         self._hist_new = history * cfg.decimation  # first slot the physics writes
-        self.pose_lag = torch.full((n,), fixed_lag, dtype=torch.long, device=self.device)  # physics steps
         self._env_ids = torch.arange(n, device=self.device)
         self.tcp_pos_hist = torch.zeros(self._hist_new + cfg.decimation, n, 3, **f32)
         self.tcp_rot_hist = torch.zeros(self._hist_new + cfg.decimation, n, 3, 3, **f32)
@@ -326,6 +310,24 @@ class WbcEnv(VecEnv):
         self._after_step1(dones)
         return self._obs, reward, dones, {"time_outs": time_out, "log": log}
 
+    def _lag_steps(self, name: str, fixed_s: float, range_s: tuple[float, float] | None,
+                   n: int) -> tuple[torch.Tensor, tuple[int, int] | None, int]:
+        """A latency (pose or control) in physics steps: each env's lag (the fixed one until a reset draws from
+        the range), the range (None: fixed) and the longest lag the buffers must hold."""
+        if fixed_s < 0.0 or (range_s is not None and not 0.0 <= range_s[0] <= range_s[1]):
+            raise ValueError(f"{name}_latency_s {fixed_s}, randomisation.{name}_latency_range_s {range_s}: give a "
+                             "latency >= 0 and a range (low, high) with 0 <= low <= high")
+        steps = None if range_s is None else (round(range_s[0] / self.physics_dt_s),
+                                              round(range_s[1] / self.physics_dt_s))
+        fixed = round(fixed_s / self.physics_dt_s)
+        lag = torch.full((n,), fixed, dtype=torch.long, device=self.device)
+        return lag, steps, fixed if steps is None else steps[1]
+
+    def _redraw_lag(self, lag: torch.Tensor, steps: tuple[int, int], mask: torch.Tensor) -> None:
+        """The reset envs' (mask) lags drawn anew from ``steps``, in place (every env draws, as all resets do)."""
+        drawn = torch.randint(steps[0], steps[1] + 1, lag.shape, generator=self._gen, device=self.device)
+        lag.copy_(torch.where(mask, drawn, lag))
+
     def _action_lags(self, control_lag: torch.Tensor) -> torch.Tensor:
         """(decimation, n): how many policy steps back the action is that substep s of each env applies. Substep s
         of policy step t applies the action issued at policy step floor((t * decimation + s - L) / decimation), L
@@ -482,13 +484,9 @@ class WbcEnv(VecEnv):
             self.dof_damping[:, 6:] = torch.where(m1, draw["damping"], self.dof_damping[:, 6:])
             self.dof_frictionloss[:, 6:] = torch.where(m1, draw["frictionloss"], self.dof_frictionloss[:, 6:])
             if self._pose_lag_range is not None:
-                lo, hi = self._pose_lag_range
-                lag = torch.randint(lo, hi + 1, (n,), generator=self._gen, device=self.device)
-                self.pose_lag.copy_(torch.where(mask, lag, self.pose_lag))
+                self._redraw_lag(self.pose_lag, self._pose_lag_range, mask)
             if self._control_lag_range is not None:
-                lo, hi = self._control_lag_range
-                lag = torch.randint(lo, hi + 1, (n,), generator=self._gen, device=self.device)
-                self.control_lag.copy_(torch.where(mask, lag, self.control_lag))
+                self._redraw_lag(self.control_lag, self._control_lag_range, mask)
                 self._lag_index.copy_(self._action_lags(self.control_lag))
         else:
             self.kp_ratio.masked_fill_(m1, 1.0)

@@ -77,7 +77,8 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         power_sum += torch.where(alive, (env.ctrl.abs() * kt).sum(-1) * spec.power_voltage_v, 0.0)
         steps += alive.float()
         target = env.step_target_pos_m.clone()
-        bias_sum += torch.where(alive.unsqueeze(-1), env.step_tcp_pos_m - target, 0.0).sum(0)
+        offset = env.step_tcp_pos_m - target
+        bias_sum += torch.where(alive.unsqueeze(-1), offset, 0.0).sum(0)
         if prev_target is not None:
             speed = (target - prev_target).norm(dim=-1) / env.dt
             band = (torch.bucketize(speed, bands, right=True) - 1).clamp(0, len(band_err) - 1)
@@ -87,7 +88,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         settled = alive & ((env.target_pos_at_m(window_s) - target.unsqueeze(1)).norm(dim=-1).amax(-1)
                            < SETTLED_WITHIN_M)
         settled_err += torch.where(settled, env.step_pos_err_m, 0.0).sum()
-        settled_bias += torch.where(settled.unsqueeze(-1), env.step_tcp_pos_m - target, 0.0).sum(0)
+        settled_bias += torch.where(settled.unsqueeze(-1), offset, 0.0).sum(0)
         settled_steps += settled.sum()
         # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
         alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)

@@ -169,7 +169,7 @@ def evaluate(
     settled = result["settled"]
     if settled["pos_err_cm"] is not None:
         offset = ", ".join(f"{v:+.2f}" for v in settled["pos_bias_cm"])
-        console.print(f"settled (the whole preview still, {settled['steps_pct']:.0f} % of steps): pos err "
+        console.print(f"settled (the target still from -0.1 to +1 s, {settled['steps_pct']:.0f} % of steps): pos err "
                       f"{settled['pos_err_cm']:.2f} cm, mean offset {offset} cm")
 
 
