@@ -115,8 +115,9 @@ def test_human_like_moves_start_and_end_at_rest(kind, sets):
         events = {k: t for k, t in tr.info["events_s"].items() if k in rest_events}
         assert events
         for name, t in events.items():
-            # At rest (exactly, at the knot); central differences read up to a few mm/s after a sharp stop.
-            assert v[_i(tr, t)] < 5e-3, (kind, name, v[_i(tr, t)])
+            # At rest (exactly, at the knot); central differences read up to a few mm/s after a sharp stop
+            # (the toss's follow-through: 2-3 m/s to rest in 0.12-0.18 s).
+            assert v[_i(tr, t)] < 1e-2, (kind, name, v[_i(tr, t)])
         # Reaches are human speed (min-jerk peak 1.875 x the mean); only the throw is faster.
         fast = v > 1.875 * REACH_MPS[1] + 1e-6
         if kind == "toss":
@@ -141,8 +142,9 @@ def test_toss_peaks_at_2_to_3_mps_at_release_as_the_gripper_opens(sets):
         v = linear_speed_mps(tr.pos_m, tr.time_s)
         ev = tr.info["events_s"]
         r = _i(tr, ev["release_s"])
-        # The peak is the release (central differences may read the sample before it higher by < 1 mm/s).
-        assert abs(int(np.argmax(v)) - r) <= 1 and v[r] >= v.max() - 1e-3
+        # The peak is the release (central differences may read the sample before it higher by < 2 mm/s: the
+        # follow-through decelerates harder than the throw accelerated).
+        assert abs(int(np.argmax(v)) - r) <= 1 and v[r] >= v.max() - 2e-3
         assert 2.0 <= v[r] <= 3.0
         assert v[r] == pytest.approx(tr.info["params"]["release_speed_mps"], rel=5e-3)
         w = tr.gripper_width_m

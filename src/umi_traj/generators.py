@@ -28,7 +28,8 @@ from umi_traj.rotations import (
 )
 from umi_traj.trajset import DEFAULT_RATE_HZ, ROBOT_BASE_START_M, TrajectorySet, default_meta
 
-GENERATOR_VERSION = 1
+# 2: the toss kept within the arm's reach from the standing start (its x window below; 1 threw up to 0.5 m ahead).
+GENERATOR_VERSION = 2
 GRIPPER_MAX_M = SPEC.gripper_width_range_m[1]
 # Mean speed of a reach; the minimum-jerk peak is 1.875x this (human reaching peaks below ~1 m/s).
 REACH_MPS = (0.3, 0.5)
@@ -68,16 +69,22 @@ TOSS = {
     "windup_hold_s": (0.1, 0.3),
     "throw_heading_deg": (-15.0, 15.0),
     "throw_elevation_deg": (15.0, 30.0),
-    "throw_length_m": (0.30, 0.40),
+    "throw_length_m": (0.25, 0.32),
     # 2-3 m/s at release (paper's tossing), kept off the edges so 200 Hz finite differences read inside the range.
     "release_speed_mps": (2.05, 2.95),
     "gripper_open_s": (0.10, 0.15),
-    "follow_through_s": (0.20, 0.30),
-    "follow_through_drop_m": (0.10, 0.20),
+    "follow_through_s": (0.12, 0.18),
+    "follow_through_drop_m": (0.05, 0.10),
     "follow_through_pitch_down_deg": (20.0, 45.0),
     "wrist_snap_s": (0.4, 0.6),
     "wrist_snap_peak_radps": (2.0, MOVE_PEAK_RADPS),
-    "max_forward_x_m": 0.5,
+    # The whole throw, wind-up to follow-through end, in x (task frame) within what the arm reaches with the legs
+    # planted at the nominal start (trunk at (-0.5, 0, 0.3)): at full extension the TCP reaches x = 0.41-0.43 m at
+    # 0.4-0.5 m high, and the wind-up stays >= 0.25 m ahead of the trunk's centre. With the follow-through out to
+    # 0.5 m (version 1) every toss needed a step forward, which a controller seeing the release 1 s ahead took
+    # during the wind-up and left the wind-up untracked (docs/trajectories.md). The throw's ranges above fit it.
+    "max_forward_x_m": 0.35,
+    "min_windup_x_m": -0.25,
 }
 
 PICK = {
@@ -153,7 +160,7 @@ RANGES: dict[str, dict[str, Any]] = {"toss": TOSS, "pick": PICK, "push": PUSH, "
 DEFAULT_COUNT = {"toss": 100, "pick": 100, "push": 100, "reorient": 100, "random": 400}  # random: the official 400
 # Bounds every trajectory of a kind stays in (x, y, z), m; tests check them on many seeds.
 WORKSPACE_M = {
-    "toss": ((-0.35, 0.55), (-0.35, 0.35), (0.25, 0.75)),
+    "toss": ((TOSS["min_windup_x_m"], TOSS["max_forward_x_m"]), (-0.35, 0.35), (0.25, 0.75)),
     "pick": ((-0.15, 0.50), (-0.50, 0.50), (0.20, 0.65)),
     "push": ((-0.45, 0.55), (-0.55, 0.55), (0.25, 0.55)),
     "reorient": ((-0.05, 0.35), (-0.25, 0.25), (0.30, 0.65)),
@@ -242,9 +249,10 @@ def toss(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[
     ft_disp = u * (v_rel * t_ft / 2.0) + np.array([0.0, 0.0, -_u(rng, R["follow_through_drop_m"])])
     windup = lift - _u(rng, R["windup_back_m"]) * u_h - [0.0, 0.0, _u(rng, R["windup_down_m"])]
     windup[2] = max(windup[2], R["windup_min_z_m"])
-    # Keep the whole throw within reach: shift the wind-up back if the follow-through would end too far ahead.
+    # Keep the whole throw within reach: shift the wind-up back if the follow-through would end too far ahead, and
+    # not behind min_windup_x_m (the ranges make the longest throw fit between the two).
     forward = (throw_len * u + ft_disp)[0]
-    windup[0] = min(windup[0], R["max_forward_x_m"] - forward)
+    windup[0] = min(max(windup[0], R["min_windup_x_m"]), R["max_forward_x_m"] - forward)
     q_cocked = tcp_orientation(-_deg(rng, R["windup_pitch_up_deg"]), heading)
     b.sync()
     turn = b.rotation_angle_to(q_cocked)

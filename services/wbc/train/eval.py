@@ -10,7 +10,9 @@ per-episode means.
 Where the error comes from: ``pos_bias_cm`` is the mean signed error (TCP - target, task frame x, y, z), and
 ``pos_err_cm_by_target_speed`` the error over the steps in each band of the target's speed (m/s), with the
 share of steps in it: a steady offset shows as a bias and as error where the target stands still; lag and
-dynamics as error that grows with speed.
+dynamics as error that grows with speed. ``pos_err_cm_by_segment`` (generated sets, whose trajectories carry
+the same named events: a toss's grasp, wind-up, throw, release...) splits the error by the part of the motion
+between two events, from the episode's start to its end, with the share of the total error each part carries.
 """
 
 from __future__ import annotations
@@ -35,6 +37,21 @@ TARGET_SPEED_BANDS_MPS = (0.0, 0.1, 0.5, 1.5, math.inf)
 SETTLED_WINDOW_S, SETTLED_STEP_S, SETTLED_WITHIN_M = (-0.1, 1.0), 0.05, 0.002
 
 
+def _segments(trajectories: TrajectorySet, device) -> tuple[list[str], torch.Tensor] | None:
+    """The parts of the motion between a set's named events: (labels, (K, E) event times); None when the
+    trajectories carry no events or not the same ones in the same order (an imported set, a mixed one)."""
+    infos = trajectories.meta.get("trajectories") or []
+    if len(infos) != len(trajectories):
+        return None
+    orders = [sorted(info.get("events_s", {}).items(), key=lambda kv: kv[1]) for info in infos]
+    names = [name for name, _ in orders[0]]
+    if not names or any([name for name, _ in order] != names for order in orders):
+        return None
+    points = ["start", *(name.removesuffix("_s") for name in names), "end"]
+    labels = [f"{a}-{b}" for a, b in zip(points[:-1], points[1:], strict=True)]
+    return labels, torch.tensor([[t for _, t in order] for order in orders], device=device)
+
+
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
              seed: int = 1, episode_s: float = 17.0, randomise: bool = True, progress=None,
              action_noise_std: float = 0.0) -> dict:
@@ -48,7 +65,14 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     policy = ctrl.policy.to(device)
     cfg = eval_config(episodes, ctrl.layout.target_times_s, ctrl.layout.target_frame, episode_s=episode_s, seed=seed)
     cfg.randomisation.enabled = randomise
-    env = WbcEnv(cfg, TrajectorySet.load(trajectories).pack_torch(device), device=device)
+    trajset = TrajectorySet.load(trajectories)
+    env = WbcEnv(cfg, trajset.pack_torch(device), device=device)
+    segments = _segments(trajset, env.device)
+    if segments is not None:
+        # Every episode starts together; one that ends early stops counting, so its first trajectory is the one.
+        event_times_s = segments[1][env.traj_id]  # (N, E)
+        seg_err = torch.zeros(event_times_s.shape[1] + 1, device=env.device)
+        seg_steps = torch.zeros_like(seg_err)
     counted = torch.tensor(env.model.survival_mask, device=env.device)
     kt = torch.tensor(spec.power_kt, device=env.device)
     alive = torch.ones(episodes, dtype=torch.bool, device=env.device)
@@ -90,6 +114,10 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         settled_err += torch.where(settled, env.step_pos_err_m, 0.0).sum()
         settled_bias += torch.where(settled.unsqueeze(-1), offset, 0.0).sum(0)
         settled_steps += settled.sum()
+        if segments is not None:
+            seg = (event_times_s <= (k + 1) * env.dt).sum(-1)
+            seg_err.index_add_(0, seg, torch.where(alive, env.step_pos_err_m, 0.0))
+            seg_steps.index_add_(0, seg, alive.float())
         # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
         alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
         if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
@@ -119,6 +147,11 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         "settled": {"steps_pct": float(settled_steps / n * 100.0),
                     "pos_err_cm": float(settled_err / settled_steps * 100.0) if settled_steps > 0 else None,
                     "pos_bias_cm": [round(float(v), 3) for v in settled_bias / settled_steps.clamp(min=1) * 100.0]},
+        # Per part of the motion between two events: its share of the steps, its error, its share of the error.
+        "pos_err_cm_by_segment": None if segments is None else {
+            label: {"steps_pct": float(c / n * 100.0), "pos_err_cm": float(e / c * 100.0) if c > 0 else None,
+                    "err_share_pct": float(e / pos_sum.sum().clamp(min=1e-12) * 100.0)}
+            for label, e, c in zip(segments[0], seg_err.tolist(), seg_steps.tolist(), strict=True)},
         "episodes": episodes,
         "randomised": randomise,
         "action_noise_std": action_noise_std,
