@@ -71,6 +71,9 @@ if __name__ == "__main__":
     p.add_argument("--kind", default="toss")
     p.add_argument("--count", type=int, default=64)
     p.add_argument("--image-px", type=int, default=224)
+    p.add_argument("--duration-s", type=float, default=None,
+                   help="every demonstration this long: a shorter motion holds its last pose (a rest the policy "
+                        "learns to stay in), as `umi policy demos --duration`")
     p.add_argument("--task", default="toss")
     p.add_argument("--encoder", default="resnet18")
     p.add_argument("--minutes", type=float, default=5.0)
@@ -111,7 +114,8 @@ if __name__ == "__main__":
         result["error"] = f"MuJoCo cannot render with EGL on this machine: {why}"
         save()
         raise SystemExit(result["error"])
-    demos = args.demos or work / f"{args.kind}_{args.count}_{args.image_px}px.zarr.zip"
+    held = "" if args.duration_s is None else f"_{args.duration_s:g}s"
+    demos = args.demos or work / f"{args.kind}_{args.count}_{args.image_px}px{held}.zarr.zip"
     t = time.perf_counter()
     if not demos.exists():
         # Only for rendering: MuJoCo opens its GL backend at import (tools/device/setup.sh says glfw for the
@@ -119,11 +123,12 @@ if __name__ == "__main__":
         os.environ["MUJOCO_GL"] = "egl"
         from umi_policy.sim_demos import generate_demos
 
-        generate_demos(args.kind, args.count, demos, image_px=args.image_px, workers=args.render_workers)
+        generate_demos(args.kind, args.count, demos, image_px=args.image_px, duration_s=args.duration_s,
+                       workers=args.render_workers)
     result["demos"] = {"path": str(demos), "bytes": demos.stat().st_size, "carried": args.demos is not None}
     if args.demos is None:
-        result["demos"].update(count=args.count, image_px=args.image_px, render_wall_s=time.perf_counter() - t,
-                               render_workers=args.render_workers)
+        result["demos"].update(count=args.count, image_px=args.image_px, duration_s=args.duration_s,
+                               render_wall_s=time.perf_counter() - t, render_workers=args.render_workers)
     print(json.dumps(result["demos"]), flush=True)
     save()
 
