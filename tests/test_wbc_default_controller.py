@@ -44,3 +44,9 @@ def test_cpu_eval_of_the_default_controller_agrees_with_its_gpu_eval(tmp_path):
     assert weighted == pytest.approx(cpu["pos_err_cm"], rel=0.02)
     assert math.hypot(*cpu["pos_bias_cm"]) <= cpu["pos_err_cm"]
     assert bands["0-0.1"]["steps_pct"] > 50.0  # tosses hold still most of the time
+    # A toss's segments, from its events, in order; they cover every counted step and add up to the mean error.
+    seg = cpu["pos_err_cm_by_segment"]
+    assert list(seg) == ["start-grasp", "grasp-windup", "windup-throw_start", "throw_start-release",
+                         "release-follow_through_end", "follow_through_end-rest", "rest-end"]
+    assert sum(v["steps_pct"] for v in seg.values()) == pytest.approx(100.0)
+    assert sum(v["err_share_pct"] for v in seg.values()) == pytest.approx(100.0)
