@@ -14,6 +14,7 @@ from umi_traj.generators import (
     RANDOM,
     REACH_MPS,
     REORIENT,
+    TOSS,
     WORKSPACE_M,
     generate,
 )
@@ -241,3 +242,33 @@ def test_duration_option_holds_or_cuts():
     assert generate("random", 1, seed=1, duration_s=2.0).durations_s[0] == pytest.approx(2.0)
     with pytest.raises(ValueError, match="unknown trajectory kind 'wave'"):
         generate("wave", 1)
+
+
+def test_the_toss_window_lies_within_the_arms_reach_from_the_standing_start():
+    """Version 2 keeps the toss in an x window (TOSS's min_windup_x_m .. max_forward_x_m) that the arm reaches with
+    the legs planted: arm configurations sampled on the robot's MJCF, the trunk level at the task frame's robot
+    start, reach beyond the follow-through's limit (0.35-0.55 m high, ahead of the robot) and, the gripper pointing
+    forward, the wind-up's limit. A sample's reach is one the arm has (seeded: the same samples every run). A robot
+    model whose arm reaches less would fail here, not in training."""
+    import mujoco
+
+    from umi_robots import load_spec
+    from umi_traj.trajset import ROBOT_BASE_START_M
+
+    spec = load_spec()
+    model = mujoco.MjModel.from_xml_path(str(spec.mjcf_path))
+    data = mujoco.MjData(model)
+    tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec.tcp_site)
+    arm = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in spec.joint_names[12:]]  # the arm
+    adr = model.jnt_qposadr[arm]
+    data.qpos[0:3], data.qpos[3:7] = ROBOT_BASE_START_M, (1.0, 0.0, 0.0, 0.0)
+    samples = np.random.default_rng(0).uniform(model.jnt_range[arm, 0], model.jnt_range[arm, 1], size=(50000, 6))
+    pos, axis = np.zeros((len(samples), 3)), np.zeros((len(samples), 3))
+    for k, q in enumerate(samples):
+        data.qpos[adr] = q
+        mujoco.mj_kinematics(model, data)
+        pos[k], axis[k] = data.site_xpos[tcp], data.site_xmat[tcp].reshape(3, 3)[:, 2]  # z: out of the gripper
+    ahead = (np.abs(pos[:, 1]) < 0.05) & (pos[:, 2] > 0.35) & (pos[:, 2] < 0.55)
+    assert pos[ahead, 0].max() >= TOSS["max_forward_x_m"] + 0.04  # full extension: the trunk's lean is spare
+    near_windup = ahead & (np.abs(pos[:, 0] - TOSS["min_windup_x_m"]) < 0.03) & (axis[:, 0] > 0.3)
+    assert near_windup.sum() >= 5
