@@ -253,13 +253,14 @@ def test_the_toss_window_lies_within_the_arms_reach_from_the_standing_start():
     import mujoco
 
     from umi_robots import load_spec
+    from umi_robots.go2_arx5.spec import ARM_JOINTS
     from umi_traj.trajset import ROBOT_BASE_START_M
 
     spec = load_spec()
     model = mujoco.MjModel.from_xml_path(str(spec.mjcf_path))
     data = mujoco.MjData(model)
     tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec.tcp_site)
-    arm = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in spec.joint_names[12:]]  # the arm
+    arm = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in ARM_JOINTS]
     adr = model.jnt_qposadr[arm]
     data.qpos[0:3], data.qpos[3:7] = ROBOT_BASE_START_M, (1.0, 0.0, 0.0, 0.0)
     samples = np.random.default_rng(0).uniform(model.jnt_range[arm, 0], model.jnt_range[arm, 1], size=(50000, 6))

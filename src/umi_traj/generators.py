@@ -79,10 +79,11 @@ TOSS = {
     "wrist_snap_s": (0.4, 0.6),
     "wrist_snap_peak_radps": (2.0, MOVE_PEAK_RADPS),
     # The whole throw, wind-up to follow-through end, in x (task frame) within what the arm reaches with the legs
-    # planted at the nominal start (trunk at (-0.5, 0, 0.3)): at full extension the TCP reaches x = 0.41-0.43 m at
+    # planted at the robot's start (ROBOT_BASE_START_M): at full extension the TCP reaches x = 0.41-0.43 m at
     # 0.4-0.5 m high, and the wind-up stays >= 0.25 m ahead of the trunk's centre. With the follow-through out to
     # 0.5 m (version 1) every toss needed a step forward, which a controller seeing the release 1 s ahead took
-    # during the wind-up and left the wind-up untracked (docs/trajectories.md). The throw's ranges above fit it.
+    # during the wind-up and left the wind-up untracked (docs/trajectories.md). The throw's ranges above fit it;
+    # tests/test_traj_generators.py holds the window to the arm's reach on the MJCF.
     "max_forward_x_m": 0.35,
     "min_windup_x_m": -0.25,
 }

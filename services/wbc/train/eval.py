@@ -69,8 +69,9 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     env = WbcEnv(cfg, trajset.pack_torch(device), device=device)
     segments = _segments(trajset, env.device)
     if segments is not None:
+        seg_labels, set_event_times_s = segments
         # Every episode starts together; one that ends early stops counting, so its first trajectory is the one.
-        event_times_s = segments[1][env.traj_id]  # (N, E)
+        event_times_s = set_event_times_s[env.traj_id]  # (N, E)
         seg_err = torch.zeros(event_times_s.shape[1] + 1, device=env.device)
         seg_steps = torch.zeros_like(seg_err)
     counted = torch.tensor(env.model.survival_mask, device=env.device)
@@ -151,7 +152,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         "pos_err_cm_by_segment": None if segments is None else {
             label: {"steps_pct": float(c / n * 100.0), "pos_err_cm": float(e / c * 100.0) if c > 0 else None,
                     "err_share_pct": float(e / pos_sum.sum().clamp(min=1e-12) * 100.0)}
-            for label, e, c in zip(segments[0], seg_err.tolist(), seg_steps.tolist(), strict=True)},
+            for label, e, c in zip(seg_labels, seg_err.tolist(), seg_steps.tolist(), strict=True)},
         "episodes": episodes,
         "randomised": randomise,
         "action_noise_std": action_noise_std,
