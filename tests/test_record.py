@@ -481,3 +481,34 @@ services:
     not_mcap.write_bytes(b"PK\x03\x04 a zip, not a recording")
     res = run_cli("replay", str(not_mcap), "--connect", "tcp/127.0.0.1:1")
     assert res.returncode == 2 and "is not an MCAP file" in " ".join(res.stderr.split()), res.stderr
+
+
+def test_a_missing_compression_package_records_uncompressed(tmp_path, monkeypatch, caplog):
+    """mcap imports zstandard optionally; without it (the GPU bundle installs mcap with --no-deps) the recorder
+    still records, in uncompressed chunks, and says which package would compress them."""
+    import mcap.writer
+    from mcap.reader import make_reader
+
+    from umi_core import msgs
+    from umi_core.bus import Bus, zenoh_config
+    from umi_core.record import Recorder, read_messages
+
+    monkeypatch.setattr(mcap.writer, "zstandard", None)
+    bus = Bus(zenoh_config(mode="peer", listen=[f"tcp/127.0.0.1:{free_port()}"]), robot="go2", source="test")
+    try:
+        recorder = Recorder(bus, tmp_path / "plain.mcap", ["joints/state"])
+        with caplog.at_level("WARNING", logger="umi_core.record"):
+            path = recorder.start()
+        assert "pip install zstandard" in caplog.text
+        joints = bus.publisher("joints/state")
+        for k in range(1, 6):
+            joints.publish(msgs.JointState(position_rad=joint_values(k)))
+        wait_for(lambda: recorder.stats().messages == 5, 5.0, "the recorder to receive the five joint states")
+        recorder.stop()
+    finally:
+        bus.close()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.chunk_indexes
+    assert {c.compression for c in summary.chunk_indexes} == {""}, "uncompressed chunks"
+    assert [list(r.message.position_rad) for r in read_messages(path)] == [joint_values(k) for k in range(1, 6)]

@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 
 import zenoh
 from google.protobuf.message import DecodeError, Message
-from mcap.exceptions import EndOfFile, McapError
+from mcap.exceptions import EndOfFile, McapError, UnsupportedCompressionError
 from mcap.reader import NonSeekingReader
 from mcap.stream_reader import CRCValidationError
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -196,7 +196,14 @@ class Recorder:
         self.path = expand_output_path(self.output)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = _UnbufferedFile(self.path)
-        self._writer = Writer(self._file, chunk_size=self._chunk_size_bytes, compression=self._compression)
+        try:
+            self._writer = Writer(self._file, chunk_size=self._chunk_size_bytes, compression=self._compression)
+        except UnsupportedCompressionError as e:
+            # mcap treats zstandard and lz4 as optional imports; an install without them (the GPU bundle installs
+            # mcap with --no-deps) would otherwise lose the whole recording over a size optimisation.
+            log.warning("%s: MCAP %s compression needs its package (pip install zstandard lz4); recording "
+                        "uncompressed chunks instead", e, self._compression.name.lower())
+            self._writer = Writer(self._file, chunk_size=self._chunk_size_bytes, compression=CompressionType.NONE)
         self._writer.start(profile="", library="umi_core.record")
         self._started_mono_s = time.monotonic()
         self._thread = threading.Thread(target=self._write_loop, name="umi-recorder", daemon=True)

@@ -3,7 +3,8 @@
 # there"): the cp312 wheels the GPU machine lacks, at the versions this project's .venv runs with, and the toss
 # demonstrations rendered from the current scene, split to fit a call's 64 MiB carry. All of it under .dev/
 # (git-ignored, so it travels only where a call names it):
-#   .dev/whl/     diffusers and what it needs beyond the machine's torch/timm, the UMI dataset's zarr stack, pytest
+#   .dev/whl/     diffusers and what it needs beyond the machine's torch/timm, the UMI dataset's zarr stack, pytest,
+#                 mcap's compression packages
 #   .dev/demosA/  .dev/demosB/   the two parts of toss96_64.zarr.zip (cat them back together there)
 #   .dev/gl/      the GL loader packages (glvnd, EGL, Vulkan; 0.4 MB) that let MuJoCo render with EGL there:
 #                 `for f in .dev/gl/*.deb; do dpkg -x $f /; done; ldconfig` at the start of each call carrying them
@@ -14,10 +15,11 @@ PY=.venv/bin/python
 [ -x "$PY" ] || { echo "no .venv here: run 'make venv' first" >&2; exit 1; }
 
 # Not on the GPU machine: diffusers, its config/validation libraries, zarr 2 with its codecs (JPEG-XL images), and
-# pytest with what it needs (the policy's GPU tests: tests/test_policy_camera.py).
+# pytest with what it needs (the policy's GPU tests: tests/test_policy_camera.py), and the compression packages that
+# mcap imports optionally (the bundle installs mcap with --no-deps; the recorder of `umi bench wbc`'s stack uses zstd).
 WHEELS=(diffusers importlib_metadata omegaconf pyyaml dill pydantic pydantic_core annotated_types typing_inspection
         typing_extensions zarr numcodecs imagecodecs asciitree fasteners deprecated wrapt
-        pytest pluggy iniconfig pygments packaging)
+        pytest pluggy iniconfig pygments packaging zstandard lz4)
 specs=()
 for name in "${WHEELS[@]}"; do
   specs+=("$name==$("$PY" -c "import importlib.metadata as m, sys; print(m.version(sys.argv[1]))" "$name")")
