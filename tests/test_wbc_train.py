@@ -254,7 +254,7 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
             assert e["settled"]["pos_err_cm"] is None
     # Segments between named events: steps at (k + 1) * 20 ms, events at 0.11 and 0.21 s of a 0.3 s episode, so
     # five steps in each part; none for a set without events or with other events per trajectory.
-    assert e["pos_err_cm_by_segment"] is None
+    assert e["pos_err_cm_by_segment"] is None and e["orn_err_deg_by_segment"] is None
     meta = default_meta("test", "test", 200.0)
     meta["trajectories"] = [{"events_s": {"b_s": 0.21, "a_s": 0.11}}]
     TrajectorySet.from_trajectories([(t, pos, q, 0 * t)], meta).save(tmp_path / "events.npz")
@@ -264,6 +264,9 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert [v["steps_pct"] for v in seg.values()] == pytest.approx([100 / 3] * 3)
     assert sum(v["err_share_pct"] for v in seg.values()) == pytest.approx(100.0)
     assert sum(v["steps_pct"] * v["pos_err_cm"] for v in seg.values()) / 100 == pytest.approx(e["pos_err_cm"])
+    orn = e["orn_err_deg_by_segment"]
+    assert list(orn) == list(seg) and sum(v["err_share_pct"] for v in orn.values()) == pytest.approx(100.0)
+    assert sum(v["steps_pct"] * orn[k]["orn_err_deg"] for k, v in seg.items()) / 100 == pytest.approx(e["orn_err_deg"])
     meta["trajectories"] = [{"events_s": {"a_s": 0.11}}, {"events_s": {"c_s": 0.11}}]
     mixed = TrajectorySet.from_trajectories([(t, pos, q, 0 * t)] * 2, meta)
     from umi_wbc.train.eval import _segments

@@ -12,7 +12,8 @@ Where the error comes from: ``pos_bias_cm`` is the mean signed error (TCP - targ
 share of steps in it: a steady offset shows as a bias and as error where the target stands still; lag and
 dynamics as error that grows with speed. ``pos_err_cm_by_segment`` (generated sets, whose trajectories carry
 the same named events: a toss's grasp, wind-up, throw, release...) splits the error by the part of the motion
-between two events, from the episode's start to its end, with the share of the total error each part carries.
+between two events, from the episode's start to its end, with the share of the total error each part carries;
+``orn_err_deg_by_segment`` the same for the orientation error.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         # Every episode starts together; one that ends early stops counting, so its first trajectory is the one.
         event_times_s = set_event_times_s[env.traj_id]  # (N, E)
         seg_err = torch.zeros(event_times_s.shape[1] + 1, device=env.device)
+        seg_orn = torch.zeros_like(seg_err)
         seg_steps = torch.zeros_like(seg_err)
     counted = torch.tensor(env.model.survival_mask, device=env.device)
     kt = torch.tensor(spec.power_kt, device=env.device)
@@ -118,6 +120,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         if segments is not None:
             seg = (event_times_s <= (k + 1) * env.dt).sum(-1)
             seg_err.index_add_(0, seg, torch.where(alive, env.step_pos_err_m, 0.0))
+            seg_orn.index_add_(0, seg, torch.where(alive, env.step_orn_err_rad, 0.0))
             seg_steps.index_add_(0, seg, alive.float())
         # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
         alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
@@ -153,6 +156,11 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             label: {"steps_pct": float(c / n * 100.0), "pos_err_cm": float(e / c * 100.0) if c > 0 else None,
                     "err_share_pct": float(e / pos_sum.sum().clamp(min=1e-12) * 100.0)}
             for label, e, c in zip(seg_labels, seg_err.tolist(), seg_steps.tolist(), strict=True)},
+        # The same parts' orientation error (their shares of the steps are the ones above).
+        "orn_err_deg_by_segment": None if segments is None else {
+            label: {"orn_err_deg": math.degrees(e / c) if c > 0 else None,
+                    "err_share_pct": float(e / orn_sum.sum().clamp(min=1e-12) * 100.0)}
+            for label, e, c in zip(seg_labels, seg_orn.tolist(), seg_steps.tolist(), strict=True)},
         "episodes": episodes,
         "randomised": randomise,
         "action_noise_std": action_noise_std,
