@@ -36,12 +36,17 @@ def test_cpu_eval_of_the_default_controller_agrees_with_its_gpu_eval(tmp_path):
         # 3 standard errors of a mean of EPISODES episodes, plus a floor for the spread of so few.
         tolerance = 3.0 * gpu[f"{key}_episode_std"] / math.sqrt(EPISODES) + floor
         assert abs(cpu[key] - gpu[key]) <= tolerance, (key, cpu[key], gpu[key], tolerance)
-    # The breakdown adds up: the bands cover every counted step after the first, and their step-weighted errors
-    # give the mean error; a mean offset is never longer than the mean distance.
+    # The breakdown adds up: the bands cover every counted step after the first (a speed needs two), so their
+    # step-weighted error times those steps plus each episode's first step (the start pose's TCP is tens of cm
+    # from the trajectory's first target: under a metre) is the whole error; a mean offset is never longer than
+    # the mean distance.
     bands = cpu["pos_err_cm_by_target_speed"]
     assert sum(b["steps_pct"] for b in bands.values()) == pytest.approx(100.0)
     weighted = sum(b["steps_pct"] * b["pos_err_cm"] for b in bands.values() if b["pos_err_cm"] is not None) / 100.0
-    assert weighted == pytest.approx(cpu["pos_err_cm"], rel=0.02)
+    assert cpu["survival_pct"] == 100.0  # every episode counts all its steps (the GPU's 500 survived >= 99 %)
+    steps = round(gpu["episode_s"] / meta["policy_dt_s"])
+    first_step_err_cm = cpu["pos_err_cm"] * steps - weighted * (steps - 1)
+    assert 0.0 <= first_step_err_cm <= 100.0, first_step_err_cm
     assert math.hypot(*cpu["pos_bias_cm"]) <= cpu["pos_err_cm"]
     assert bands["0-0.1"]["steps_pct"] > 50.0  # tosses hold still most of the time
     # A toss's segments, from its events, in order; they cover every counted step and add up to the mean error.
