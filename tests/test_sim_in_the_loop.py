@@ -250,9 +250,13 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffus
     def during(t_s: float, watch) -> bool:
         m = watch.metrics("wbc")
         done = [name for name, _, _ in steps if name in state]
+        if done and f"{done[-1]}_done" not in state:
+            state[f"{done[-1]}_done"] = t_s  # the first call after the action returned (a `use` takes seconds)
         if len(done) < len(steps):
             name, after_s, act = steps[len(done)]
-            since = state[done[-1]] if done else 0.0
+            # Counted from when the action before returned: on a loaded machine a `use` call took 2 s, and the
+            # kill, counted from its start, came 0.45 s after the swap back from d, inside that step's window.
+            since = state[f"{done[-1]}_done"] if done else 0.0
             if t_s > since + after_s and (done or m.get("mode") == TRACK):
                 act()
                 state[name] = t_s

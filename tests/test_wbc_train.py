@@ -495,6 +495,9 @@ def test_the_step_updates_the_envs_state_in_place(toss_file):
         return {k: v.data_ptr() for k, v in vars(env).items() if isinstance(v, torch.Tensor)}
 
     before = storage()
+    # Kept alive, so that a tensor the step replaces cannot get the freed storage's address back (the allocator
+    # reused it once for step_pos_err_m, and a new tensor looked like one updated in place).
+    held = [v for v in vars(env).values() if isinstance(v, torch.Tensor)]
     for _ in range(4):
         env.step(torch.full((2, 18), 0.5))
     env._reset(torch.tensor([True, False]))
@@ -503,6 +506,7 @@ def test_the_step_updates_the_envs_state_in_place(toss_file):
     assert env.episode_length_buf.tolist() == [5, 7]
     env.step(torch.zeros(2, 18))
     after = storage()
+    del held
     moved = {k for k in before if before[k] != after.get(k)}
     assert moved == {"step_pos_err_m", "step_orn_err_rad", "step_contact_force_n", "step_target_pos_m"}, moved
     with pytest.raises(ValueError, match="step graphs are CUDA graphs"):
