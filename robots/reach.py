@@ -59,6 +59,13 @@ class ArmReach:
         mujoco.mj_kinematics(self.model, self.data)
         return self.data.site_xpos[self.site].copy(), self.data.site_xmat[self.site].reshape(3, 3).copy()
 
+    def random_reachable_pose(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(position m, quaternion wxyz) of the TCP at a random arm configuration: reachable by construction."""
+        pos, rot = self.tcp_pose(rng.uniform(self.lo, self.hi))
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
+        return pos, quat
+
     def _residual(self, q_rad: np.ndarray, pos_m: np.ndarray, rot: np.ndarray) -> np.ndarray:
         p, r = self.tcp_pose(q_rad)
         quat = np.zeros(4)

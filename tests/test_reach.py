@@ -3,7 +3,6 @@ toss generator's grasp and rest poses are within the arm's reach from the standi
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
 from umi_robots import load_spec
@@ -17,10 +16,7 @@ def test_the_solver_reaches_poses_made_from_arm_configurations_and_not_one_out_o
     arm = ArmReach(load_spec(), ARM_JOINTS, ROBOT_BASE_START_M)
     rng = np.random.default_rng(3)
     for _ in range(10):
-        pos, rot = arm.tcp_pose(rng.uniform(arm.lo, arm.hi))
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
-        r = arm.solve(pos, quat)
+        r = arm.solve(*arm.random_reachable_pose(rng))
         assert r.reached and r.pos_err_m < 1e-3 and r.orn_err_rad < 1e-2, (r.pos_err_m, r.orn_err_rad)
         assert np.all(r.q_rad >= arm.lo) and np.all(r.q_rad <= arm.hi)
     far = arm.solve(np.asarray(ROBOT_BASE_START_M) + [2.0, 0.0, 0.0], (1.0, 0.0, 0.0, 0.0))

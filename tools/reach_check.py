@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 
-import mujoco
 import numpy as np
 
 from umi_robots import load_spec
@@ -44,11 +43,8 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     rows: dict[str, dict] = {}
     checks = []
-    for _ in range(args.count):  # reachable by construction
-        pos, rot = arm.tcp_pose(rng.uniform(arm.lo, arm.hi))
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
-        r = arm.solve(pos, quat)
+    for _ in range(args.count):
+        r = arm.solve(*arm.random_reachable_pose(rng))
         checks.append((r.pos_err_m, r.orn_err_rad, r.reached))
     rows["(forward-kinematics poses)"] = summary(checks)
     trajectories = generate(args.kind, count=args.count, seed=args.seed)
