@@ -75,18 +75,20 @@ class ArmReach:
         return np.concatenate([pos_m - p, ORN_WEIGHT_M_PER_RAD * rotvec])
 
     def _descend(self, q: np.ndarray, pos_m: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        e, damping = self._residual(q, pos_m, rot), 1e-2
+        e, damping, data_at_q = self._residual(q, pos_m, rot), 1e-2, True
         for _ in range(self.iterations):
             if e @ e < 1e-10:  # 10 µm: done
                 break
-            self.tcp_pose(q)  # the Jacobian at q (a rejected step left the data at the trial point)
+            if not data_at_q:  # a rejected step left the kinematics at its trial point
+                self.tcp_pose(q)
             mujoco.mj_comPos(self.model, self.data)
             mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self.site)
             jac = np.vstack([self._jp[:, self.dof_adr], ORN_WEIGHT_M_PER_RAD * self._jr[:, self.dof_adr]])
             step = np.linalg.solve(jac.T @ jac + damping * np.eye(len(q)), jac.T @ e)
             trial = np.clip(q + step, self.lo, self.hi)
             e_trial = self._residual(trial, pos_m, rot)
-            if e_trial @ e_trial < e @ e:
+            data_at_q = e_trial @ e_trial < e @ e
+            if data_at_q:
                 q, e, damping = trial, e_trial, max(damping / 3.0, 1e-6)
             else:
                 damping = min(damping * 5.0, 1e3)

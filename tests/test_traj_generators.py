@@ -250,25 +250,17 @@ def test_the_toss_window_lies_within_the_arms_reach_from_the_standing_start():
     start, reach beyond the follow-through's limit (0.35-0.55 m high, ahead of the robot) and, the gripper pointing
     forward, the wind-up's limit. A sample's reach is one the arm has (seeded: the same samples every run). A robot
     model whose arm reaches less would fail here, not in training."""
-    import mujoco
-
     from umi_robots import load_spec
     from umi_robots.go2_arx5.spec import ARM_JOINTS
+    from umi_robots.reach import ArmReach
     from umi_traj.trajset import ROBOT_BASE_START_M
 
-    spec = load_spec()
-    model = mujoco.MjModel.from_xml_path(str(spec.mjcf_path))
-    data = mujoco.MjData(model)
-    tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec.tcp_site)
-    arm = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in ARM_JOINTS]
-    adr = model.jnt_qposadr[arm]
-    data.qpos[0:3], data.qpos[3:7] = ROBOT_BASE_START_M, (1.0, 0.0, 0.0, 0.0)
-    samples = np.random.default_rng(0).uniform(model.jnt_range[arm, 0], model.jnt_range[arm, 1], size=(50000, 6))
+    arm = ArmReach(load_spec(), ARM_JOINTS, ROBOT_BASE_START_M)  # its forward kinematics, trunk at the start
+    samples = np.random.default_rng(0).uniform(arm.lo, arm.hi, size=(50000, 6))
     pos, axis = np.zeros((len(samples), 3)), np.zeros((len(samples), 3))
     for k, q in enumerate(samples):
-        data.qpos[adr] = q
-        mujoco.mj_kinematics(model, data)
-        pos[k], axis[k] = data.site_xpos[tcp], data.site_xmat[tcp].reshape(3, 3)[:, 2]  # z: out of the gripper
+        pos[k], rot = arm.tcp_pose(q)
+        axis[k] = rot[:, 2]  # z: out of the gripper
     ahead = (np.abs(pos[:, 1]) < 0.05) & (pos[:, 2] > 0.35) & (pos[:, 2] < 0.55)
     assert pos[ahead, 0].max() >= TOSS["max_forward_x_m"] + 0.04  # full extension: the trunk's lean is spare
     near_windup = ahead & (np.abs(pos[:, 0] - TOSS["min_windup_x_m"]) < 0.03) & (axis[:, 0] > 0.3)
