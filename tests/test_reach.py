@@ -1,5 +1,5 @@
 """The arm-reach check (umi_robots.reach): it finds poses the arm can reach, reports those it cannot, and the
-toss generator's grasp and rest poses are within the arm's reach from the standing start."""
+toss generator's event poses are within the arm's reach from the standing start."""
 
 from __future__ import annotations
 
@@ -23,13 +23,16 @@ def test_the_solver_reaches_poses_made_from_arm_configurations_and_not_one_out_o
     assert not far.reached and far.pos_err_m > 1.0
 
 
-def test_the_tosss_grasp_and_rest_lie_within_the_arms_reach():
-    """Its wind-up, a forward-pointing gripper cocked back near the trunk, does not (docs/trajectories.md,
-    "Poses within reach"; tools/reach_check.py): that needs the whole body."""
+def test_every_event_pose_of_the_toss_lies_within_the_arms_reach():
+    """Grasp, wind-up, throw start, release, follow-through end and rest: the arm reaches each from the standing
+    start. Version 2's wind-up, a forward-pointing gripper cocked up near the trunk, did not (1 in 100;
+    docs/trajectories.md, "Poses within reach"; tools/reach_check.py)."""
     arm = ArmReach(load_spec(), ARM_JOINTS, ROBOT_BASE_START_M)
     tosses = generate("toss", count=8, seed=1)
     for k in range(len(tosses)):
-        for event in ("grasp_s", "rest_s"):
-            s = tosses.sample(k, tosses.info(k)["events_s"][event])
+        events = tosses.info(k)["events_s"]
+        assert {"grasp_s", "windup_s", "throw_start_s", "release_s", "follow_through_end_s", "rest_s"} <= set(events)
+        for event, t_s in events.items():
+            s = tosses.sample(k, t_s)
             r = arm.solve(np.asarray(s.pos_m).reshape(3), np.asarray(s.quat_wxyz).reshape(4))
             assert r.reached, (k, event, r.pos_err_m, np.degrees(r.orn_err_rad))

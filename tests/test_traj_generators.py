@@ -117,8 +117,8 @@ def test_human_like_moves_start_and_end_at_rest(kind, sets):
         assert events
         for name, t in events.items():
             # At rest (exactly, at the knot); central differences read up to a few mm/s after a sharp stop
-            # (the toss's follow-through: 2-3 m/s to rest in 0.12-0.18 s).
-            assert v[_i(tr, t)] < 1e-2, (kind, name, v[_i(tr, t)])
+            # (the toss's follow-through: 2-3 m/s to rest in 0.10-0.14 s: about 1 cm/s).
+            assert v[_i(tr, t)] < 2e-2, (kind, name, v[_i(tr, t)])
         # Reaches are human speed (min-jerk peak 1.875 x the mean); only the throw is faster.
         fast = v > 1.875 * REACH_MPS[1] + 1e-6
         if kind == "toss":
@@ -143,9 +143,9 @@ def test_toss_peaks_at_2_to_3_mps_at_release_as_the_gripper_opens(sets):
         v = linear_speed_mps(tr.pos_m, tr.time_s)
         ev = tr.info["events_s"]
         r = _i(tr, ev["release_s"])
-        # The peak is the release (central differences may read the sample before it higher by < 2 mm/s: the
+        # The peak is the release (central differences may read the sample before it higher by a few mm/s: the
         # follow-through decelerates harder than the throw accelerated).
-        assert abs(int(np.argmax(v)) - r) <= 1 and v[r] >= v.max() - 2e-3
+        assert abs(int(np.argmax(v)) - r) <= 1 and v[r] >= v.max() - 5e-3
         assert 2.0 <= v[r] <= 3.0
         assert v[r] == pytest.approx(tr.info["params"]["release_speed_mps"], rel=5e-3)
         w = tr.gripper_width_m
@@ -156,7 +156,7 @@ def test_toss_peaks_at_2_to_3_mps_at_release_as_the_gripper_opens(sets):
         # The throw goes forward and up; the wind-up was back and down from the lift.
         p = tr.pos_m
         wu, t0 = _i(tr, ev["windup_s"]), _i(tr, ev["throw_start_s"])
-        assert p[r, 0] > p[t0, 0] + 0.2 and p[r, 2] > p[t0, 2]
+        assert p[r, 0] > p[t0, 0] + 0.15 and p[r, 2] > p[t0, 2]
         assert p[wu, 0] < p[g, 0] - 0.1
         # The wrist snap (the only rotation between the wind-up and the settle) peaks at the release.
         om = angular_speed_radps(tr.quat_wxyz, tr.time_s)
@@ -245,11 +245,12 @@ def test_duration_option_holds_or_cuts():
 
 
 def test_the_toss_window_lies_within_the_arms_reach_from_the_standing_start():
-    """Version 2 keeps the toss in an x window (TOSS's min_windup_x_m .. max_forward_x_m) that the arm reaches with
-    the legs planted: arm configurations sampled on the robot's MJCF, the trunk level at the task frame's robot
+    """Since version 2 the toss keeps to an x window (TOSS's min_windup_x_m .. max_forward_x_m) that the arm reaches
+    with the legs planted: arm configurations sampled on the robot's MJCF, the trunk level at the task frame's robot
     start, reach beyond the follow-through's limit (0.35-0.55 m high, ahead of the robot) and, the gripper pointing
-    forward, the wind-up's limit. A sample's reach is one the arm has (seeded: the same samples every run). A robot
-    model whose arm reaches less would fail here, not in training."""
+    forward, the wind-up's limit (each event's whole pose: tests/test_reach.py). A sample's reach is one the arm
+    has (seeded: the same samples every run). A robot model whose arm reaches less would fail here, not in
+    training."""
     from umi_robots import load_spec
     from umi_robots.go2_arx5.spec import ARM_JOINTS
     from umi_robots.reach import ArmReach

@@ -29,7 +29,8 @@ from umi_traj.rotations import (
 from umi_traj.trajset import DEFAULT_RATE_HZ, ROBOT_BASE_START_M, TrajectorySet, default_meta
 
 # 2: the toss kept within the arm's reach from the standing start (its x window below; 1 threw up to 0.5 m ahead).
-GENERATOR_VERSION = 2
+# 3: the toss's wind-up turned to a pose the arm reaches there (wrist flexed down, not cocked up; further ahead).
+GENERATOR_VERSION = 3
 GRIPPER_MAX_M = SPEC.gripper_width_range_m[1]
 # Mean speed of a reach; the minimum-jerk peak is 1.875x this (human reaching peaks below ~1 m/s).
 REACH_MPS = (0.3, 0.5)
@@ -55,37 +56,43 @@ _COMMON = {
 
 TOSS = {
     **_COMMON,
-    "object_x_m": (0.0, 0.15),
+    "object_x_m": (0.05, 0.20),
     "object_y_m": (-0.15, 0.15),
     "grasp_z_m": (0.28, 0.36),
     "hover_above_m": (0.08, 0.12),
     "grasp_pitch_down_deg": (40.0, 65.0),
     "lift_m": (0.08, 0.12),
-    "windup_back_m": (0.20, 0.30),
-    "windup_down_m": (0.03, 0.10),
-    "windup_min_z_m": 0.28,
+    "windup_back_m": (0.12, 0.22),
+    "windup_down_m": (0.0, 0.06),
+    "windup_min_z_m": 0.34,
     "windup_s": (0.6, 1.0),
-    "windup_pitch_up_deg": (0.0, 25.0),
+    # An underhand wind-up: the wrist flexed, the gripper pitched down. Version 2 cocked it up 0-25 deg, a pose the
+    # ARX5 does not reach near the trunk (1 in 100 wind-ups; tools/reach_check.py, docs/trajectories.md).
+    "windup_pitch_down_deg": (40.0, 55.0),
     "windup_hold_s": (0.1, 0.3),
     "throw_heading_deg": (-15.0, 15.0),
     "throw_elevation_deg": (15.0, 30.0),
-    "throw_length_m": (0.25, 0.32),
+    "throw_length_m": (0.22, 0.26),
     # 2-3 m/s at release (paper's tossing), kept off the edges so 200 Hz finite differences read inside the range.
     "release_speed_mps": (2.05, 2.95),
     "gripper_open_s": (0.10, 0.15),
-    "follow_through_s": (0.12, 0.18),
+    "follow_through_s": (0.10, 0.14),
     "follow_through_drop_m": (0.05, 0.10),
-    "follow_through_pitch_down_deg": (20.0, 45.0),
+    # The wrist flicks up toward the throw (15-45 deg from the wind-up), peaking at the release.
+    "follow_through_pitch_down_deg": (10.0, 25.0),
     "wrist_snap_s": (0.4, 0.6),
     "wrist_snap_peak_radps": (2.0, MOVE_PEAK_RADPS),
     # The whole throw, wind-up to follow-through end, in x (task frame) within what the arm reaches with the legs
     # planted at the robot's start (ROBOT_BASE_START_M): at full extension the TCP reaches x = 0.41-0.43 m at
-    # 0.4-0.5 m high, and the wind-up stays >= 0.25 m ahead of the trunk's centre. With the follow-through out to
-    # 0.5 m (version 1) every toss needed a step forward, which a controller seeing the release 1 s ahead took
-    # during the wind-up and left the wind-up untracked (docs/trajectories.md). The throw's ranges above fit it;
-    # tests/test_traj_generators.py holds the window to the arm's reach on the MJCF.
+    # 0.4-0.5 m high. With the follow-through out to 0.5 m (version 1) every toss needed a step forward, which a
+    # controller seeing the release 1 s ahead took during the wind-up and left the wind-up untracked
+    # (docs/trajectories.md). The wind-up's pitched-down gripper is within reach from x = -0.10 m (0.40 m ahead of
+    # the trunk's centre; -0.25 m in version 2, where the arm folds back on itself); the throw's ranges above fit
+    # the 0.45 m left (throw length + the follow-through's v * T / 2, both along the elevation).
+    # tests/test_traj_generators.py holds the window to the arm's reach on the MJCF, tests/test_reach.py each
+    # event's pose.
     "max_forward_x_m": 0.35,
-    "min_windup_x_m": -0.25,
+    "min_windup_x_m": -0.10,
 }
 
 PICK = {
@@ -219,8 +226,8 @@ def _finish(b: MotionBuilder, rng, R: dict[str, Any], start_z_m: float) -> None:
 
 
 def toss(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[str, Any]]:
-    """Approach, grasp, wind-up (back and down, wrist cocked), accelerating throw to 2-3 m/s, release (gripper
-    opens), follow-through, settle."""
+    """Approach, grasp, underhand wind-up (back, the wrist flexed down), accelerating throw to 2-3 m/s, release
+    (gripper opens) as the wrist flicks up, follow-through, settle."""
     R = TOSS
     b = _start(rng, R, rate_hz)
     z0 = float(b.position_m[2])
@@ -254,21 +261,21 @@ def toss(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[
     # not behind min_windup_x_m (the ranges make the longest throw fit between the two).
     forward = (throw_len * u + ft_disp)[0]
     windup[0] = min(max(windup[0], R["min_windup_x_m"]), R["max_forward_x_m"] - forward)
-    q_cocked = tcp_orientation(-_deg(rng, R["windup_pitch_up_deg"]), heading)
+    q_windup = tcp_orientation(_deg(rng, R["windup_pitch_down_deg"]), heading)
     b.sync()
-    turn = b.rotation_angle_to(q_cocked)
+    turn = b.rotation_angle_to(q_windup)
     # A wind-up that had to move far back (see above) takes longer: no faster than the fastest reach.
     reach_s = float(np.linalg.norm(windup - b.position_m)) / R["reach_mean_mps"][1]
     T_w = max(b.duration(_u(rng, R["windup_s"])),
               b.duration(max(MIN_JERK_PEAK_OVER_MEAN * turn / MOVE_PEAK_RADPS, reach_s), at_least=True))
     b.move(windup, T_w)
-    b.rotate(q_cocked, T_w)
+    b.rotate(q_windup, T_w)
     t_windup = b.sync()
     b.mark("windup_s")
-    # Wrist snap: one minimum-jerk rotation from cocked to pointing down, centred on the release, its peak angular
-    # speed bounded; the wind-up pause lasts at least until the snap must begin.
+    # Wrist snap: one minimum-jerk rotation from the wind-up to the follow-through, centred on the release, its
+    # peak angular speed bounded; the wind-up pause lasts at least until the snap must begin.
     q_ft = tcp_orientation(_deg(rng, R["follow_through_pitch_down_deg"]), heading)
-    snap_angle = float(quat_angle(q_cocked, q_ft))
+    snap_angle = float(quat_angle(q_windup, q_ft))
     snap_peak_radps = _u(rng, R["wrist_snap_peak_radps"])
     T_snap = max(b.duration(_u(rng, R["wrist_snap_s"])),
                  b.duration(MIN_JERK_PEAK_OVER_MEAN * snap_angle / snap_peak_radps, at_least=True))

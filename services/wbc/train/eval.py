@@ -67,6 +67,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     cfg = eval_config(episodes, ctrl.layout.target_times_s, ctrl.layout.target_frame, episode_s=episode_s, seed=seed)
     cfg.randomisation.enabled = randomise
     trajset = TrajectorySet.load(trajectories)
+    generator = trajset.meta.get("generator") if isinstance(trajset.meta.get("generator"), dict) else None
     env = WbcEnv(cfg, trajset.pack_torch(device), device=device)
     segments = _segments(trajset, env.device)
     if segments is not None:
@@ -168,5 +169,8 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         "device": device,
         "controller": str(controller_dir),
         "trajectories": str(trajectories),
+        # What made the set (umi traj generate's name and version; None for an imported one): an eval is compared
+        # only with one on the same version of a generator (tests/test_wbc_default_controller.py).
+        "trajectories_generator": {k: generator.get(k) for k in ("name", "version")} if generator else None,
         "nan_resets": env.nan_resets,
     }
