@@ -266,6 +266,8 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert sum(v["steps_pct"] * v["pos_err_cm"] for v in seg.values()) / 100 == pytest.approx(e["pos_err_cm"])
     orn = e["orn_err_deg_by_segment"]
     assert list(orn) == list(seg) and sum(v["err_share_pct"] for v in orn.values()) == pytest.approx(100.0)
+    assert list(e["falls_by_segment"]) == list(seg)  # every episode that did not survive, once, where it stopped
+    assert sum(e["falls_by_segment"].values()) == round(e["episodes"] * (1.0 - e["survival_pct"] / 100.0))
     assert sum(v["steps_pct"] * orn[k]["orn_err_deg"] for k, v in seg.items()) / 100 == pytest.approx(e["orn_err_deg"])
     meta["trajectories"] = [{"events_s": {"a_s": 0.11}}, {"events_s": {"c_s": 0.11}}]
     mixed = TrajectorySet.from_trajectories([(t, pos, q, 0 * t)] * 2, meta)

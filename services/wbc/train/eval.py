@@ -77,6 +77,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         seg_err = torch.zeros(event_times_s.shape[1] + 1, device=env.device)
         seg_orn = torch.zeros_like(seg_err)
         seg_steps = torch.zeros_like(seg_err)
+        seg_falls = torch.zeros_like(seg_err)  # episodes that stopped surviving in each part
     counted = torch.tensor(env.model.survival_mask, device=env.device)
     kt = torch.tensor(spec.power_kt, device=env.device)
     alive = torch.ones(episodes, dtype=torch.bool, device=env.device)
@@ -124,9 +125,12 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             seg_orn.index_add_(0, seg, torch.where(alive, env.step_orn_err_rad, 0.0))
             seg_steps.index_add_(0, seg, alive.float())
         # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
+        was_alive = alive.clone()
         alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
         if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
             alive &= ~dones
+        if segments is not None:
+            seg_falls.index_add_(0, seg, (was_alive & ~alive).float())
         if progress is not None:
             progress(k + 1, env.max_episode_length)
     n = steps.sum().clamp(min=1)
@@ -157,6 +161,9 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             label: {"steps_pct": float(c / n * 100.0), "pos_err_cm": float(e / c * 100.0) if c > 0 else None,
                     "err_share_pct": float(e / pos_sum.sum().clamp(min=1e-12) * 100.0)}
             for label, e, c in zip(seg_labels, seg_err.tolist(), seg_steps.tolist(), strict=True)},
+        # How many episodes stopped surviving in each part (a fall, a NaN reset): where survival is lost.
+        "falls_by_segment": None if segments is None else {
+            label: int(f) for label, f in zip(seg_labels, seg_falls.tolist(), strict=True)},
         # The same parts' orientation error (their shares of the steps are the ones above).
         "orn_err_deg_by_segment": None if segments is None else {
             label: {"orn_err_deg": math.degrees(e / c) if c > 0 else None,
