@@ -9,6 +9,7 @@ import pytest
 
 from umi_traj.generators import (
     DEFAULT_COUNT,
+    GENERATOR_VERSION,
     KINDS,
     MOVE_PEAK_RADPS,
     RANDOM,
@@ -19,7 +20,14 @@ from umi_traj.generators import (
     generate,
 )
 from umi_traj.motion import MotionBuilder, eval_quintic, min_jerk_phase, quintic_coefficients
-from umi_traj.rotations import Q_TCP_FORWARD, angular_speed_radps, linear_speed_mps, quat_angle, tcp_orientation
+from umi_traj.rotations import (
+    Q_TCP_FORWARD,
+    angular_speed_radps,
+    linear_speed_mps,
+    quat_angle,
+    quat_to_matrix,
+    tcp_orientation,
+)
 
 COUNT = 24  # per kind: enough draws to hit the ranges' corners often, small enough for a fast test
 
@@ -242,6 +250,29 @@ def test_duration_option_holds_or_cuts():
     assert generate("random", 1, seed=1, duration_s=2.0).durations_s[0] == pytest.approx(2.0)
     with pytest.raises(ValueError, match="unknown trajectory kind 'wave'"):
         generate("wave", 1)
+
+
+def test_an_earlier_generator_version_makes_its_trajectories_again():
+    """Version 2's held-out tosses are what committed results were evaluated on (docs/results/wbc/eval_toss.json):
+    generate(..., version=2) makes them again. The pinned values are those version 2's own code (commit 613fad8)
+    made for seed 1; version 3's wind-up is pitched down, version 2's cocked up."""
+    v2 = generate("toss", 2, seed=1, version=2)
+    assert v2.meta["generator"]["version"] == 2 and "--generator-version 2" in v2.meta["source"]
+    assert v2.info(0)["events_s"] == {"grasp_s": 1.675, "windup_s": 3.62, "release_s": 4.12,
+                                      "throw_start_s": 3.885, "follow_through_end_s": 4.255, "rest_s": 5.195}
+    np.testing.assert_allclose(v2.info(1)["params"]["release_m"], [0.12322894383314006, -0.08312705605283349,
+                                                                   0.5086774360444174], rtol=0, atol=1e-12)
+    v3 = generate("toss", 2, seed=1)
+    assert v3.meta["generator"]["version"] == GENERATOR_VERSION == 3
+    for ts, lo_deg, hi_deg in ((v2, -25.0, 0.0), (v3, 40.0, 55.0)):
+        for k in range(len(ts)):
+            rot = quat_to_matrix(ts.sample(k, ts.info(k)["events_s"]["windup_s"]).quat_wxyz.reshape(4))
+            pitch_down_deg = np.degrees(np.arcsin(-rot[2, 2]))  # the gripper's axis (z) below the horizontal
+            assert lo_deg - 1e-6 <= pitch_down_deg <= hi_deg + 1e-6, (ts.meta["generator"]["version"], pitch_down_deg)
+    # Pick, push and reorient did not change in version 3.
+    np.testing.assert_array_equal(generate("pick", 1, seed=1, version=2).pos_m, generate("pick", 1, seed=1).pos_m)
+    with pytest.raises(ValueError, match="generator version 1 cannot be made again"):
+        generate("toss", 1, version=1)
 
 
 def test_the_toss_window_lies_within_the_arms_reach_from_the_standing_start():

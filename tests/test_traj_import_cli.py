@@ -224,6 +224,9 @@ def test_cli_malformed_inputs_give_one_sentence(tmp_path):
     assert "bad.npz" in line and "cannot be read as a .npz archive" in line
     line = _one_sentence_error(umi_cli("traj", "generate", "--kind", "wave", "-o", str(tmp_path / "w.npz")))
     assert "unknown trajectory kind 'wave'" in line
+    line = _one_sentence_error(umi_cli("traj", "generate", "--kind", "toss", "--generator-version", "1", "-o",
+                                       str(tmp_path / "v1.npz")))
+    assert "generator version 1 cannot be made again" in line
     evil = tmp_path / "evil.pkl"
     evil.write_bytes(pickle.dumps([{"ee_pos": os.system}]))
     line = _one_sentence_error(umi_cli("traj", "import", str(evil), "-o", str(tmp_path / "e.npz"), "--format",

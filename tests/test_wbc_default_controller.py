@@ -1,7 +1,7 @@
 """The committed controller (services/wbc/controllers/default) evaluated on this CPU agrees with its GPU evaluation.
 
 The GPU numbers are docs/results/wbc/eval_toss.json, a copy of the eval JSON of the run that produced the
-controller (500 held-out tosses, MuJoCo Warp on CUDA). A few CPU episodes of the same evaluation (the first
+controller (500 held-out tosses, MuJoCo Warp on CUDA, of the toss generator's version then). A few CPU episodes of the same evaluation (the first
 trajectories of the same held-out set, MuJoCo Warp on the CPU) must land within the GPU run's episode-to-episode
 spread: a broken export, a layout drift or a CPU/GPU physics difference would move them out of it.
 """
@@ -27,8 +27,11 @@ def test_cpu_eval_of_the_default_controller_agrees_with_its_gpu_eval(tmp_path):
     gpu = json.loads(GPU_EVAL.read_text())
     meta = json.loads((DEFAULT_CONTROLLER_DIR / "controller.json").read_text())
     assert meta["env_steps"] == gpu["train"]["env_steps"], "the eval JSON is not the default controller's"
-    # The held-out set is toss seed 1; trajectory k of a set does not depend on how many are generated.
-    generate("toss", count=EPISODES, seed=1).save(tmp_path / "toss_eval.npz")
+    # The held-out set is toss seed 1, made by the generator version the GPU eval used (its JSON says which;
+    # the one committed before it said was on version 2: docs/wbc.md, "Trained on version 2"); trajectory k of a
+    # set does not depend on how many are generated.
+    version = (gpu.get("trajectories_generator") or {}).get("version", 2)
+    generate("toss", count=EPISODES, seed=1, version=version).save(tmp_path / "toss_eval.npz")
     cpu = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / "toss_eval.npz", episodes=EPISODES, device="cpu",
                    episode_s=gpu["episode_s"])
     print(json.dumps({"cpu": cpu, "gpu": {k: gpu[k] for k in ("pos_err_cm", "orn_err_deg", "survival_pct")}}))

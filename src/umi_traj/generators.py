@@ -31,6 +31,9 @@ from umi_traj.trajset import DEFAULT_RATE_HZ, ROBOT_BASE_START_M, TrajectorySet,
 # 2: the toss kept within the arm's reach from the standing start (its x window below; 1 threw up to 0.5 m ahead).
 # 3: the toss's wind-up turned to a pose the arm reaches there (wrist flexed down, not cocked up; further ahead).
 GENERATOR_VERSION = 3
+# Versions `generate(..., version=N)` makes again, trajectory for trajectory (2: the same script, TOSS_V2's
+# ranges): held-out sets that committed results were evaluated on. Version 1's script differed.
+GENERATOR_VERSIONS = (2, 3)
 GRIPPER_MAX_M = SPEC.gripper_width_range_m[1]
 # Mean speed of a reach; the minimum-jerk peak is 1.875x this (human reaching peaks below ~1 m/s).
 REACH_MPS = (0.3, 0.5)
@@ -93,6 +96,21 @@ TOSS = {
     # event's pose.
     "max_forward_x_m": 0.35,
     "min_windup_x_m": -0.10,
+}
+
+# Version 2's toss, where it differs: its wind-up cocked up 0-25 deg and reached back to x = -0.25 m, with a
+# longer throw and follow-through.
+TOSS_V2 = {
+    **{k: v for k, v in TOSS.items() if k != "windup_pitch_down_deg"},
+    "object_x_m": (0.0, 0.15),
+    "windup_back_m": (0.20, 0.30),
+    "windup_down_m": (0.03, 0.10),
+    "windup_min_z_m": 0.28,
+    "windup_pitch_up_deg": (0.0, 25.0),
+    "throw_length_m": (0.25, 0.32),
+    "follow_through_s": (0.12, 0.18),
+    "follow_through_pitch_down_deg": (20.0, 45.0),
+    "min_windup_x_m": -0.25,
 }
 
 PICK = {
@@ -225,10 +243,9 @@ def _finish(b: MotionBuilder, rng, R: dict[str, Any], start_z_m: float) -> None:
     b.wait(_u(rng, R["pause_s"]))
 
 
-def toss(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[str, Any]]:
+def toss(rng: np.random.Generator, rate_hz: float, R: dict[str, Any] = TOSS) -> tuple[MotionBuilder, dict[str, Any]]:
     """Approach, grasp, underhand wind-up (back, the wrist flexed down), accelerating throw to 2-3 m/s, release
     (gripper opens) as the wrist flicks up, follow-through, settle."""
-    R = TOSS
     b = _start(rng, R, rate_hz)
     z0 = float(b.position_m[2])
     w_open = b.width_m
@@ -261,7 +278,9 @@ def toss(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[
     # not behind min_windup_x_m (the ranges make the longest throw fit between the two).
     forward = (throw_len * u + ft_disp)[0]
     windup[0] = min(max(windup[0], R["min_windup_x_m"]), R["max_forward_x_m"] - forward)
-    q_windup = tcp_orientation(_deg(rng, R["windup_pitch_down_deg"]), heading)
+    windup_pitch_down = (_deg(rng, R["windup_pitch_down_deg"]) if "windup_pitch_down_deg" in R
+                         else -_deg(rng, R["windup_pitch_up_deg"]))  # version 2
+    q_windup = tcp_orientation(windup_pitch_down, heading)
     b.sync()
     turn = b.rotation_angle_to(q_windup)
     # A wind-up that had to move far back (see above) takes longer: no faster than the fastest reach.
@@ -494,12 +513,17 @@ def generate(
     rate_hz: float = DEFAULT_RATE_HZ,
     duration_s: float | None = None,
     progress: Callable[[int, int], None] | None = None,
+    version: int = GENERATOR_VERSION,
 ) -> TrajectorySet:
     """``count`` trajectories of ``kind``. ``duration_s``: random, the walk's length (default 15 s); the other
     kinds, every trajectory this long (shorter motions hold their last pose as the official loader pads, longer
-    ones are cut)."""
+    ones are cut). ``version``: an earlier generator version's trajectories (GENERATOR_VERSIONS)."""
     if kind not in KINDS:
         raise ValueError(f"unknown trajectory kind {kind!r}: use one of {', '.join(KINDS)}")
+    if version not in GENERATOR_VERSIONS:
+        raise ValueError(f"generator version {version} cannot be made again: this umi_traj makes versions "
+                         f"{', '.join(map(str, GENERATOR_VERSIONS))}")
+    ranges = TOSS_V2 if (kind, version) == ("toss", 2) else RANGES[kind]  # only the toss changed in version 3
     count = DEFAULT_COUNT[kind] if count is None else int(count)
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
@@ -513,7 +537,7 @@ def generate(
             b, params = random_walk(rng, rate_hz, duration_s)
             t, pos, quat, width = b.sample(params["duration_s"])
         else:
-            b, params = KINDS[kind](rng, rate_hz)
+            b, params = toss(rng, rate_hz, ranges) if kind == "toss" else KINDS[kind](rng, rate_hz)
             t, pos, quat, width = b.sample(duration_s)
         trajectories.append((t, pos, quat, width))
         infos.append({"kind": kind, "events_s": b.events_s, "params": params})
@@ -521,10 +545,11 @@ def generate(
             progress(k + 1, count)
     meta = default_meta(
         kind,
-        f"umi traj generate --kind {kind} --count {count} --seed {seed}",
+        f"umi traj generate --kind {kind} --count {count} --seed {seed}"
+        + (f" --generator-version {version}" if version != GENERATOR_VERSION else ""),
         rate_hz,
-        generator={"name": f"umi_traj.generators.{KINDS[kind].__name__}", "version": GENERATOR_VERSION,
-                   "ranges": _jsonable(RANGES[kind]), "duration_s": duration_s},
+        generator={"name": f"umi_traj.generators.{KINDS[kind].__name__}", "version": version,
+                   "ranges": _jsonable(ranges), "duration_s": duration_s},
         seed=int(seed),
         trajectories=infos,
     )

@@ -56,9 +56,11 @@ def generate(
         typer.Option("--duration-s", help="random: walk length (default 15); others: hold the last pose to / cut at"),
     ] = None,
     rate_hz: Annotated[float, typer.Option("--rate-hz", help="sample rate (the physics rate)")] = 200.0,
+    version: Annotated[int | None, typer.Option(
+        "--generator-version", help="an earlier generator version's trajectories (default: the current one)")] = None,
 ) -> None:
     """Human-like manipulation trajectories from minimum-jerk moves, or the official random ablation."""
-    from umi_traj.generators import DEFAULT_COUNT, KINDS
+    from umi_traj.generators import DEFAULT_COUNT, GENERATOR_VERSION, KINDS
     from umi_traj.generators import generate as run_generate
 
     if kind not in KINDS:
@@ -70,7 +72,8 @@ def generate(
         task = bar.add_task(f"{kind} trajectories", total=n)
         try:
             ts = run_generate(kind, n, seed, rate_hz, duration_s,
-                              progress=lambda done, total: bar.update(task, completed=done))
+                              progress=lambda done, total: bar.update(task, completed=done),
+                              version=GENERATOR_VERSION if version is None else version)
         except ValueError as exc:
             fail(str(exc))
     _save(ts, out)
