@@ -236,7 +236,7 @@ def test_a_camera_policy_needs_timm_or_trains_with_it(dataset, tmp_path):
 def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path):
     from helpers import umi_cli
 
-    from umi_traj.generators import generate
+    from umi_traj.generators import GENERATOR_VERSION, generate
     from umi_traj.replay_buffer import UMI_FPS, open_replay_buffer
 
     def read(path):
@@ -247,6 +247,10 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
                   "--image-px", "32", "--duration", "2", timeout_s=300)
     assert out.returncode == 0, out.stderr
     ends, data = read(tmp_path / "demos.zarr.zip")
+    with open_replay_buffer(tmp_path / "demos.zarr.zip") as root:  # what made it, on the root group
+        made_by = dict(root.attrs)["umi_on_legs"]
+    assert made_by["generator"] == {"name": "umi_traj.generators.pick", "version": GENERATOR_VERSION}
+    assert made_by["trajectories"].startswith("umi traj generate --kind pick --count 2 --seed 0")
     assert not list(tmp_path.glob("*.partial"))  # the writer's working directory is gone
     # Two worker processes write the same dataset, in the same order.
     out = umi_cli("policy", "demos", "-o", str(tmp_path / "par.zarr.zip"), "--kind", "pick", "--count", "2",

@@ -247,7 +247,7 @@ def test_replay_buffer_writer_appends_episodes_one_at_a_time(tmp_path):
     eps = [{"robot0_eef_pos": rng.normal(size=(n, 3)), "camera0_rgb": rng.integers(0, 255, (n, 8, 8, 3), np.uint8)}
            for n in (5, 3, 4)]
     path = tmp_path / "d.zarr.zip"
-    with ReplayBufferWriter(path) as w:
+    with ReplayBufferWriter(path, attrs={"made_by": {"version": 3}}) as w:
         w.append(eps[0])
         w.append({**eps[1], "camera0_rgb": encode_frames(eps[1]["camera0_rgb"])})  # encoded elsewhere
         w.append(eps[2])
@@ -255,6 +255,7 @@ def test_replay_buffer_writer_appends_episodes_one_at_a_time(tmp_path):
             w.append({"robot0_eef_pos": np.zeros((2, 3))})
     with open_replay_buffer(path) as root:
         assert episode_bounds(root, path) == [(0, 5), (5, 8), (8, 12)]
+        assert root.attrs["made_by"] == {"version": 3}
         pos, rgb = root["data"]["robot0_eef_pos"][:], root["data"]["camera0_rgb"][:]
     assert np.allclose(pos, np.concatenate([e["robot0_eef_pos"] for e in eps]).astype(np.float32))
     # JPEG-XL at UMI's level is lossy but close; every frame is where it belongs.

@@ -1,9 +1,10 @@
 """The committed controller (services/wbc/controllers/default) evaluated on this CPU agrees with its GPU evaluation.
 
 The GPU numbers are docs/results/wbc/eval_toss.json, a copy of the eval JSON of the run that produced the
-controller (500 held-out tosses, MuJoCo Warp on CUDA, of the toss generator's version then). A few CPU episodes of the same evaluation (the first
-trajectories of the same held-out set, MuJoCo Warp on the CPU) must land within the GPU run's episode-to-episode
-spread: a broken export, a layout drift or a CPU/GPU physics difference would move them out of it.
+controller (500 held-out tosses of the toss generator's version then, MuJoCo Warp on CUDA). A few CPU episodes
+of the same evaluation (the first trajectories of the same held-out set, MuJoCo Warp on the CPU) must land
+within the GPU run's episode-to-episode spread: a broken export, a layout drift or a CPU/GPU physics
+difference would move them out of it.
 """
 
 from __future__ import annotations

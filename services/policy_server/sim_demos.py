@@ -169,7 +169,10 @@ def generate_demos(kind: str, count: int, out: str | Path, *, seed: int = 0, ima
         raise ValueError(f"workers must be at least 1, got {workers}")
     ts = generate(kind, count=count, seed=seed, duration_s=duration_s)
     jobs = [(tr.time_s, tr.pos_m, tr.quat_wxyz, tr.gripper_width_m, fps) for tr in (ts[k] for k in range(len(ts)))]
-    with ReplayBufferWriter(out) as writer, _rendered(jobs, image_px, workers) as episodes:
+    # Which trajectories were demonstrated: their generator's version decides what a policy trained on them saw.
+    made_by = {"umi_on_legs": {"trajectories": ts.meta["source"], "generator": {
+        k: ts.meta["generator"][k] for k in ("name", "version")}, "image_px": image_px, "fps": fps}}
+    with ReplayBufferWriter(out, attrs=made_by) as writer, _rendered(jobs, image_px, workers) as episodes:
         for done, ep in enumerate(episodes, 1):
             writer.append(ep)
             if progress is not None:

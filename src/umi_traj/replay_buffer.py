@@ -119,9 +119,10 @@ class ReplayBufferWriter:
 
     It grows a zarr directory next to the target (``<name>.partial``) and zips it on ``close()``: a zip entry
     cannot be rewritten, and growing arrays rewrite their metadata. ``with ReplayBufferWriter(p) as w: ...``
-    closes it; an exception inside leaves no dataset (and no partial directory)."""
+    closes it; an exception inside leaves no dataset (and no partial directory). ``attrs``: JSON-able notes
+    on the root group (what made the data), which UMI's readers leave alone."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, attrs: dict[str, Any] | None = None):
         self._zarr = _zarr()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -129,6 +130,7 @@ class ReplayBufferWriter:
         shutil.rmtree(self._dir, ignore_errors=True)
         self._store = self._zarr.DirectoryStore(str(self._dir))
         root = self._zarr.group(store=self._store)
+        root.attrs.update(attrs or {})
         self._data, self._meta = root.create_group("data"), root.create_group("meta")
         self._keys: list[str] | None = None
         self._ends: list[int] = []
