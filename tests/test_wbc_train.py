@@ -268,7 +268,23 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert list(orn) == list(seg) and sum(v["err_share_pct"] for v in orn.values()) == pytest.approx(100.0)
     assert list(e["falls_by_segment"]) == list(seg)  # every episode that did not survive, once, where it stopped
     assert sum(e["falls_by_segment"].values()) == round(e["episodes"] * (1.0 - e["survival_pct"] / 100.0))
+    assert len(e["fallen_episodes"]) == sum(e["falls_by_segment"].values())
     assert sum(v["steps_pct"] * orn[k]["orn_err_deg"] for k, v in seg.items()) / 100 == pytest.approx(e["orn_err_deg"])
+    # A controller of one iteration under heavy action noise falls within a second of a toss: each fall is
+    # listed once, with its trajectory and time, and counted in the part of that trajectory it fell in.
+    noisy = evaluate(tmp_path / "run", toss_file, episodes=4, episode_s=3.0, action_noise_std=2.0)
+    fallen = noisy["fallen_episodes"]
+    assert noisy["survival_pct"] == 0.0 and [f["episode"] for f in fallen] == [0, 1, 2, 3]
+    tosses = TrajectorySet.load(toss_file)
+    where = {}
+    for f in fallen:
+        assert 0.0 < f["at_s"] < 3.0 and 0 <= f["trajectory"] < len(tosses)
+        events = sorted(tosses.info(f["trajectory"])["events_s"].items(), key=lambda kv: kv[1])
+        passed = [name.removesuffix("_s") for name, t_s in events if t_s <= f["at_s"] + 1e-9]
+        upcoming = events[len(passed)][0].removesuffix("_s") if len(passed) < len(events) else "end"
+        label = f"{passed[-1] if passed else 'start'}-{upcoming}"
+        where[label] = where.get(label, 0) + 1
+    assert {k: v for k, v in noisy["falls_by_segment"].items() if v} == where
     meta["trajectories"] = [{"events_s": {"a_s": 0.11}}, {"events_s": {"c_s": 0.11}}]
     mixed = TrajectorySet.from_trajectories([(t, pos, q, 0 * t)] * 2, meta)
     from umi_wbc.train.eval import _segments

@@ -85,6 +85,8 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     orn_sum = torch.zeros(episodes, device=env.device)
     power_sum = torch.zeros(episodes, device=env.device)
     steps = torch.zeros(episodes, device=env.device)
+    fell_at_step = torch.full((episodes,), -1, dtype=torch.long, device=env.device)  # -1: survived
+    episode_traj = env.traj_id.clone()  # each episode's trajectory (a reset after a fall draws another)
     bias_sum = torch.zeros(3, device=env.device)
     bands = torch.tensor(TARGET_SPEED_BANDS_MPS, device=env.device)
     band_err = torch.zeros(len(bands) - 1, device=env.device)
@@ -129,8 +131,10 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
         if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
             alive &= ~dones
+        fell_now = was_alive & ~alive
+        fell_at_step = torch.where(fell_now, k, fell_at_step)
         if segments is not None:
-            seg_falls.index_add_(0, seg, (was_alive & ~alive).float())
+            seg_falls.index_add_(0, seg, fell_now.float())
         if progress is not None:
             progress(k + 1, env.max_episode_length)
     n = steps.sum().clamp(min=1)
@@ -164,6 +168,10 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         # How many episodes stopped surviving in each part (a fall, a NaN reset): where survival is lost.
         "falls_by_segment": None if segments is None else {
             label: int(f) for label, f in zip(seg_labels, seg_falls.tolist(), strict=True)},
+        # Each episode that did not survive: its trajectory (index in the set) and when, s into the episode.
+        "fallen_episodes": [{"episode": i, "trajectory": j, "at_s": round((k + 1) * env.dt, 3)}
+                            for i, (j, k) in enumerate(zip(episode_traj.tolist(), fell_at_step.tolist(),
+                                                           strict=True)) if k >= 0],
         # The same parts' orientation error (their shares of the steps are the ones above).
         "orn_err_deg_by_segment": None if segments is None else {
             label: {"orn_err_deg": math.degrees(e / c) if c > 0 else None,
