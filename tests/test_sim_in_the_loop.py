@@ -278,13 +278,20 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffus
     # Bounded: after each swap and after the failover, the error stays at what this controller shows on the toss
     # without any swap (its fast phase, 3-5 s in, reaches ~33 cm there; the still part stays under ~5 cm); back
     # from d, the step is where d's chunks took the TCP in 1.5 s (docs/policy.md: they drift ~7 cm/s).
+    # On the recording's clock: from when the WBC began to follow b, a, d, a and (the failover) b. The schedule's
+    # clock starts when the test saw tracking in the WBC's 1 Hz status, which a loaded machine delays by seconds
+    # (7.5 s in one CI run, where the kill's window on that clock fell into d's part).
     t, err = ep.series["time_s"], ep.series["pos_err_m"]
-    windows = {name: float(err[(t >= state[name]) & (t < state[name] + 1.5)].max()) for name, _, _ in steps}
+    changes = s["following_changes"]
+    assert [server for _, server in changes] == ["a", "b", "a", "d", "a", "b"], changes
+    began = {name: t_s for (name, _, _), (t_s, _) in zip(steps, changes[1:], strict=True)}
+    windows = {name: float(err[(t >= began[name]) & (t < began[name] + 1.5)].max()) for name, _, _ in steps}
     print(json.dumps({"pos_err_cm": s["pos_err_cm"], "window_max_m": windows, "state": state}))
     assert max(windows["a_at"], windows["d_at"], windows["killed_at"]) < 0.12, windows
     assert windows["back_at"] < 0.2, windows
-    # During the toss's fast phase, where this controller lags by ~35 cm with no swap at all (a fall is
-    # caught above): only a gross jump would exceed this.
+    # Meant for the toss's fast phase, where this controller lags by ~35 cm with no swap at all (a fall is
+    # caught above): only a gross jump would exceed this. The swap comes seconds later than scheduled where the
+    # test saw tracking late (above), in the still part then.
     assert windows["b_at"] < 0.6, windows
     events = {m.message.last_event for m in read_messages(ep.recording) if m.topic.endswith("/svc/wbc/status")}
     assert {"policy selected: a -> b", "policy selected: b -> a", "policy selected: a -> d",

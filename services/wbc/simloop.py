@@ -76,6 +76,7 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
     wbc_side_ms: list[float] = []
     names: dict[str, str | None] = {}
     following = ""  # the policy server the WBC follows ('' = any)
+    following_changes: list[tuple[int, str]] = []  # (receive ns, server) each time the WBC followed another
     for rec in read_messages(path, truncated=truncated):
         if rec.topic not in names:
             names[rec.topic] = next((n for n, k in keys if k.intersects(zenoh.KeyExpr(rec.topic))), None)
@@ -91,6 +92,8 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
                 # in a one-host composition.
                 wbc_side_ms.append((h.sent_ns - h.stamp_ns) / 1e6)
         elif name == "ee/state":
+            if rec.message.following_policy_id != following:
+                following_changes.append((rec.log_time_ns, rec.message.following_policy_id))
             following = rec.message.following_policy_id
         elif name == "ee/trajectory":
             # Only the chunks of the server the WBC followed when they came (its ee/state says which; with several
@@ -150,7 +153,9 @@ def score_recording(path: Path, robot: str, smoothing_s: float = 0.1, until_ns: 
               "truth_trunk_z_m": np.array([m.base_in_world.position_m.z for m in truth])}
     summary.update(pos_err_cm=float(a[:, 7].mean() * 100.0), orn_err_deg=float(np.degrees(a[:, 8].mean())),
                    pos_err_p95_cm=float(np.percentile(a[:, 7], 95) * 100.0),
-                   tracked_s=float(a[-1, 0] - t0), fell_at_s=None if fell_at_s is None else fell_at_s - t0)
+                   tracked_s=float(a[-1, 0] - t0), fell_at_s=None if fell_at_s is None else fell_at_s - t0,
+                   # When the WBC began to follow each server, on the series' clock (a swap, a failover).
+                   following_changes=[(float(t_ns * 1e-9 - t0), server) for t_ns, server in following_changes])
     return Episode(summary, series, path)
 
 
