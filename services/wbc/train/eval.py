@@ -67,7 +67,8 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     cfg = eval_config(episodes, ctrl.layout.target_times_s, ctrl.layout.target_frame, episode_s=episode_s, seed=seed)
     cfg.randomisation.enabled = randomise
     trajset = TrajectorySet.load(trajectories)
-    generator = trajset.meta.get("generator") if isinstance(trajset.meta.get("generator"), dict) else None
+    generator = trajset.meta.get("generator")
+    generator = generator if isinstance(generator, dict) else None
     env = WbcEnv(cfg, trajset.pack_torch(device), device=device)
     segments = _segments(trajset, env.device)
     if segments is not None:
@@ -77,7 +78,6 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         seg_err = torch.zeros(event_times_s.shape[1] + 1, device=env.device)
         seg_orn = torch.zeros_like(seg_err)
         seg_steps = torch.zeros_like(seg_err)
-        seg_falls = torch.zeros_like(seg_err)  # episodes that stopped surviving in each part
     counted = torch.tensor(env.model.survival_mask, device=env.device)
     kt = torch.tensor(spec.power_kt, device=env.device)
     alive = torch.ones(episodes, dtype=torch.bool, device=env.device)
@@ -131,13 +131,13 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
         if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
             alive &= ~dones
-        fell_now = was_alive & ~alive
-        fell_at_step = torch.where(fell_now, k, fell_at_step)
-        if segments is not None:
-            seg_falls.index_add_(0, seg, fell_now.float())
+        fell_at_step = torch.where(was_alive & ~alive, k, fell_at_step)
         if progress is not None:
             progress(k + 1, env.max_episode_length)
     n = steps.sum().clamp(min=1)
+    if segments is not None:  # the part each fallen episode stopped in, from its step, as the loop counts parts
+        fell_seg = (event_times_s <= ((fell_at_step + 1) * env.dt).unsqueeze(-1)).sum(-1)
+        seg_falls = torch.bincount(fell_seg[fell_at_step >= 0], minlength=len(seg_labels))
     per_episode = {  # each episode's mean over its steps: the spread that a few-episode check compares against
         "pos_err_cm": pos_sum / steps.clamp(min=1) * 100.0,
         "orn_err_deg": orn_sum / steps.clamp(min=1) * 180.0 / math.pi,
