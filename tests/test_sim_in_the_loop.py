@@ -202,6 +202,11 @@ def test_demo_json_keys_mcap_and_png(sim_compose, tmp_path):
     assert launcher.read_state(_name(sim_compose)) is None, "the demo left the composition running"
 
 
+# How fast the swap test's stand-in diffusion policy's targets may drift (it has been measured at up to ~7 cm/s:
+# docs/policy.md, "Why the step back from d").
+D_DRIFT_BOUND_M_PER_S = 0.10
+
+
 @pytest.fixture(scope="module")
 def diffusion_checkpoint(tmp_path_factory):
     from test_policy_train import bounded_reach_checkpoint
@@ -286,9 +291,16 @@ def test_policy_swap_and_a_server_kill_mid_episode(tmp_path, monkeypatch, diffus
     assert [server for _, server in changes] == ["a", "b", "a", "d", "a", "b"], changes
     began = {name: t_s for (name, _, _), (t_s, _) in zip(steps, changes[1:], strict=True)}
     windows = {name: float(err[(t >= began[name]) & (t < began[name] + 1.5)].max()) for name, _, _ in steps}
-    print(json.dumps({"pos_err_cm": s["pos_err_cm"], "window_max_m": windows, "state": state}))
-    assert max(windows["a_at"], windows["d_at"], windows["killed_at"]) < 0.12, windows
-    assert windows["back_at"] < 0.2, windows
+    d_followed_s = began["back_at"] - began["d_at"]
+    print(json.dumps({"pos_err_cm": s["pos_err_cm"], "window_max_m": windows, "d_followed_s": d_followed_s,
+                      "state": state}))
+    assert max(windows["a_at"], windows["killed_at"]) < 0.12, windows
+    # d is a stand-in (a blind policy trained for 60 steps): its targets drift, and how fast depends on the
+    # weights this machine's training gave it (d's window read 2-5 cm on this VM, 10.0 and 13.6 cm in two CI
+    # runs). What is bounded is the system's part: d's chunks followed without a jump (a chunk in a wrong frame
+    # lands >= 0.5 m away), and the step back to a no larger than d's drift in the time d was followed.
+    assert windows["d_at"] < 0.25, windows
+    assert windows["back_at"] < 0.05 + D_DRIFT_BOUND_M_PER_S * d_followed_s, (windows, d_followed_s)
     # Meant for the toss's fast phase, where this controller lags by ~35 cm with no swap at all (a fall is
     # caught above): only a gross jump would exceed this. The swap comes seconds later than scheduled where the
     # test saw tracking late (above), in the still part then.
