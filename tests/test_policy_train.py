@@ -339,6 +339,43 @@ def test_training_resumes_from_its_checkpoint_in_chunks(dataset, tmp_path):
         train(path, tmp_path / "elsewhere", steps=120, resume=True, **common)
 
 
+def test_a_new_run_starts_from_another_checkpoints_weights(dataset, tmp_path):
+    """init_from (umi policy train --init-from): step 0 and a fresh optimiser, the other run's weights, and a
+    normaliser fitted to this dataset, not the other's."""
+    from umi_policy.train import train
+    from umi_policy.umi_ckpt import read_checkpoint
+
+    path, _ = dataset
+    other = tmp_path / "other.zarr.zip"
+    write_replay_buffer(other, reach_episodes(seed=1, span_m=0.05))
+    common = {"task": "cup", "cameras": (), "batch_size": 32, "lr": 1e-3, "log_every": 10, "eval_every": 20,
+              "device": "cpu", "model_overrides": {"down_dims": (32, 64)}}
+    source = train(path, tmp_path / "source", steps=60, **common)
+    fresh = train(other, tmp_path / "fresh", steps=10, **common)
+    tuned = train(other, tmp_path / "tuned", steps=10, init_from=source["checkpoint"], **common)
+    assert tuned["resumed_from_step"] == 0 and tuned["steps"] == 10
+
+    def losses(run: str) -> list[float]:
+        return [json.loads(line)["train_loss"] for line in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
+
+    # It starts where the source ended (its first losses near the source's last), under a fresh start's on this
+    # dataset (measured: 0.84 against the source's last 0.86 and a fresh start's 1.02).
+    assert losses("tuned")[0] < min(losses("fresh")[0], 1.05 * losses("source")[-1]), (
+        losses("tuned"), losses("fresh"), losses("source"))
+    saved, src, new = (read_checkpoint(r["checkpoint"]) for r in (tuned, source, fresh))
+    assert saved.cfg["training"]["init_from"] == str(source["checkpoint"])
+    assert saved.cfg["training"]["step"] == 10 and "init_from" not in new.cfg["training"]
+    # The normaliser is this dataset's (as a fresh run on it fits), not the source's.
+    norm = {k: v for k, v in saved.state_dicts["model"].items() if k.startswith("normalizer.")}
+    assert norm and all(torch.equal(v, new.state_dicts["model"][k]) for k, v in norm.items())
+    assert any(not torch.equal(v, src.state_dicts["model"][k]) for k, v in norm.items())
+    with pytest.raises(ValueError, match=r"down_dims: \(32, 64\), now \(16, 32\)"):
+        train(other, tmp_path / "x", steps=10, init_from=source["checkpoint"],
+              **{**common, "model_overrides": {"down_dims": (16, 32)}})
+    with pytest.raises(ValueError, match="either resume"):
+        train(other, tmp_path / "tuned", steps=20, resume=True, init_from=source["checkpoint"], **common)
+
+
 def test_camera_training_validates_and_resumes_on_this_machines_device(dataset, tmp_path):
     """The whole training loop (augmentation, validation, action errors, checkpoint, resume) on the GPU where there
     is one: its first run there stopped at the first validation (a CPU noise generator fed to CUDA), which no CPU

@@ -36,15 +36,10 @@ def _cosine(step: int, total: int, warmup: int) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
 
 
-def _resumable(path: Path, meta: dict):
-    """The checkpoint a resumed run continues, checked against the configuration this call writes."""
-    from umi_policy.umi_ckpt import policy_config, read_checkpoint
+def _same_settings(path: Path, prior, meta: dict, what: str) -> None:
+    """Refuse a checkpoint whose model or task settings differ from the ones this call trains with."""
+    from umi_policy.umi_ckpt import policy_config
 
-    prior = read_checkpoint(path)  # a CheckpointError (a ValueError) names a missing or unreadable file
-    if "step" not in (prior.cfg.get("training") or {}) or prior.optimizer_state is None \
-            or "ema_model" not in prior.state_dicts:
-        raise ValueError(f"{path} holds no training state (step, optimiser, EMA) to resume: it is a serving copy "
-                         "or another trainer's checkpoint; start a new run in another --out")
     def settings(policy_cfg, task_name) -> dict:  # the encoder's pretrained file may move between chunks
         return {**{k: v for k, v in policy_cfg.__dict__.items() if k != "encoder_weights"}, "task_name": task_name}
 
@@ -54,9 +49,32 @@ def _resumable(path: Path, meta: dict):
     differ = sorted(k for k in ours if ours[k] != theirs.get(k))
     if differ:
         changes = ", ".join(f"{k}: {theirs.get(k)!r}, now {ours[k]!r}" for k in differ)
-        raise ValueError(f"{path} was trained with other settings ({changes}): resume with the same options, or "
-                         "start a new run in another --out")
+        raise ValueError(f"{path} was trained with other settings ({changes}): {what}")
+
+
+def _resumable(path: Path, meta: dict):
+    """The checkpoint a resumed run continues, checked against the configuration this call writes."""
+    from umi_policy.umi_ckpt import read_checkpoint
+
+    prior = read_checkpoint(path)  # a CheckpointError (a ValueError) names a missing or unreadable file
+    if "step" not in (prior.cfg.get("training") or {}) or prior.optimizer_state is None \
+            or "ema_model" not in prior.state_dicts:
+        raise ValueError(f"{path} holds no training state (step, optimiser, EMA) to resume: it is a serving copy "
+                         "or another trainer's checkpoint; start a new run in another --out")
+    _same_settings(path, prior, meta, "resume with the same options, or start a new run in another --out")
     return prior
+
+
+def _initial_weights(path: Path, meta: dict) -> dict:
+    """The weights a new run starts from (a fine-tune): the checkpoint's model weights (what a resumed run would
+    continue; a returned serving copy holds its EMA weights under that name), without the normaliser, which is
+    fitted to this run's dataset."""
+    from umi_policy.umi_ckpt import read_checkpoint
+
+    prior = read_checkpoint(path)
+    _same_settings(path, prior, meta, "start from a checkpoint of the same model (encoder, U-Net, horizons, "
+                   "image size, task)")
+    return {k: v for k, v in prior.state_dicts["model"].items() if not k.startswith("normalizer.")}
 
 
 def loader_context() -> multiprocessing.context.BaseContext:
@@ -73,10 +91,15 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
           eval_every: int = 500, log_every: int = 50, device: str = "cpu", seed: int = 0,
           max_wall_s: float | None = None, fps: float = UMI_FPS, model_overrides: dict | None = None,
           action_rotation: str = "identity", num_workers: int = 0, augment: bool = True, resume: bool = False,
-          progress=None) -> dict:
+          init_from: str | Path | None = None, progress=None) -> dict:
     """``resume``: continue ``out_dir``/latest.ckpt (its weights, optimiser state, EMA and step; it is written at
     every evaluation and at the end) up to ``steps``, in chunks of ``max_wall_s``: give the same ``steps`` each
-    time to keep one cosine schedule. A resumed run draws other batches and noise than an uninterrupted one."""
+    time to keep one cosine schedule. A resumed run draws other batches and noise than an uninterrupted one.
+    ``init_from``: a new run (step 0, a fresh optimiser) that starts from another checkpoint's weights, e.g. a
+    policy trained on other demonstrations; its normaliser is fitted to this dataset."""
+    if resume and init_from is not None:
+        raise ValueError("give either resume (continue this run) or init_from (a new run from another "
+                         "checkpoint's weights), not both")
     settings = task_settings(task)
     ds = settings.down_sample_steps(fps)
     with open_replay_buffer(dataset) as root:
@@ -102,6 +125,7 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     meta = umi_config(cfg, down_sample_steps=ds, task=task, executed_steps=settings.executed_steps,
                       frequency_hz=settings.frequency_hz)
     prior = _resumable(out_dir / "latest.ckpt", meta) if resume else None
+    initial = _initial_weights(Path(init_from), meta) if init_from is not None else None
     start = int(prior.cfg["training"]["step"]) if prior is not None else 0
     if start >= steps:
         raise ValueError(f"{out_dir / 'latest.ckpt'} has already trained {start} steps of --steps {steps}: give "
@@ -111,6 +135,12 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     fit_normalizer(policy.normalizer, train_set, action_rotation)
     if prior is not None:
         policy.load_state_dict(prior.state_dicts["model"])
+    if initial is not None:
+        missing, unexpected = policy.load_state_dict(initial, strict=False)
+        missing = [k for k in missing if not k.startswith("normalizer.")]
+        if missing or unexpected:
+            raise ValueError(f"{init_from} does not fit this model: {len(missing)} weights missing (e.g. "
+                             f"{(missing or ['-'])[0]}), {len(unexpected)} unknown (e.g. {(unexpected or ['-'])[0]})")
     policy.to(device)
     enc = [p for p in policy.obs_encoder.parameters() if p.requires_grad]
     rest = [p for n, p in policy.named_parameters() if p.requires_grad and not n.startswith("obs_encoder.")]
@@ -147,6 +177,10 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
     # The split travels with the checkpoint: `umi policy eval --episodes val` reads it, whatever fraction was used.
     meta["training"] = {"episodes": n_episodes, "val_episodes": val_ids, "step": start, "steps": steps,
                         "wall_s": float(prior.cfg["training"].get("wall_s", 0.0)) if prior is not None else 0.0}
+    if init_from is not None:
+        meta["training"]["init_from"] = str(init_from)
+    elif prior is not None and "init_from" in prior.cfg["training"]:
+        meta["training"]["init_from"] = prior.cfg["training"]["init_from"]  # a resumed fine-tune stays one
     metrics = (out_dir / "metrics.jsonl").open("a" if prior is not None else "w")
     t0, step = time.perf_counter(), start
     # The training loss is summed where it is computed and read at each log line only: a read per step would make

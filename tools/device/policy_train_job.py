@@ -87,6 +87,9 @@ if __name__ == "__main__":
     p.add_argument("--resume", action="store_true",
                    help="continue this machine's run (/tmp/policy_train_job/run) from its latest.ckpt, e.g. in the "
                         "next call while the machine is warm; give the same options and --steps")
+    p.add_argument("--init-from", type=Path,
+                   help="a new run from this checkpoint's weights (a fine-tune, e.g. a returned policy.ckpt carried "
+                        "there; the same --encoder, --down-dims and image size)")
     p.add_argument("--no-augment", dest="augment", action="store_false",
                    help="without UMI's random crop and colour jitter")
     p.add_argument("--return-checkpoint", action="store_true",
@@ -142,7 +145,8 @@ if __name__ == "__main__":
                             batch_size=args.batch_size, lr=args.lr, device=args.device, max_wall_s=args.minutes * 60,
                             model_overrides={"encoder": args.encoder,
                                              "down_dims": tuple(int(d) for d in args.down_dims.split(","))},
-                            num_workers=args.load_workers, augment=args.augment, resume=args.resume)
+                            num_workers=args.load_workers, augment=args.augment, resume=args.resume,
+                            init_from=args.init_from)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     result["curve"] = {"first": rows[0], "last": rows[-1], "steps_per_s": rows[-1]["step"] / rows[-1]["wall_s"]}
     (out / "metrics.jsonl").write_text((run / "metrics.jsonl").read_text())

@@ -76,6 +76,9 @@ def train(
                                                "training, the centre crop at inference")] = True,
     resume: Annotated[bool, typer.Option(help="continue --out's latest.ckpt (weights, optimiser, EMA, step) up to "
                                               "--steps; give the options of its first run")] = False,
+    init_from: Annotated[Path | None, typer.Option(help="start a new run from this checkpoint's weights (a "
+                                                   "fine-tune; same model options; the normaliser is refitted)")]
+    = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train the diffusion policy (UMI's recipe) and write a UMI-format checkpoint."""
@@ -100,7 +103,7 @@ def train(
             result = run_train(dataset, out, task=task, cameras=cams, steps=steps, batch_size=batch_size, lr=lr,
                                device=device, seed=seed, max_wall_s=minutes * 60 if minutes else None,
                                model_overrides=overrides, action_rotation=action_rotation, num_workers=workers,
-                               augment=augment, resume=resume)
+                               augment=augment, resume=resume, init_from=init_from)
     except (PolicyConfigError, ReplayBufferError, ValueError) as exc:
         fail(str(exc))
     if as_json:
