@@ -372,6 +372,8 @@ def test_a_new_run_starts_from_another_checkpoints_weights(dataset, tmp_path):
     with pytest.raises(ValueError, match=r"down_dims: \(32, 64\), now \(16, 32\)"):
         train(other, tmp_path / "x", steps=10, init_from=source["checkpoint"],
               **{**common, "model_overrides": {"down_dims": (16, 32)}})
+    with pytest.raises(ValueError, match="does not exist"):
+        train(other, tmp_path / "x", steps=10, init_from=tmp_path / "none.ckpt", **common)
     with pytest.raises(ValueError, match="either resume"):
         train(other, tmp_path / "tuned", steps=20, resume=True, init_from=source["checkpoint"], **common)
 

@@ -139,8 +139,8 @@ def train(dataset: str | Path, out_dir: str | Path, *, task: str = "toss", camer
         missing, unexpected = policy.load_state_dict(initial, strict=False)
         missing = [k for k in missing if not k.startswith("normalizer.")]
         if missing or unexpected:
-            raise ValueError(f"{init_from} does not fit this model: {len(missing)} weights missing (e.g. "
-                             f"{(missing or ['-'])[0]}), {len(unexpected)} unknown (e.g. {(unexpected or ['-'])[0]})")
+            raise ValueError(f"{init_from} does not fit this model: weights missing {missing[:3]}, unknown "
+                             f"{unexpected[:3]} (of {len(missing)} and {len(unexpected)})")
     policy.to(device)
     enc = [p for p in policy.obs_encoder.parameters() if p.requires_grad]
     rest = [p for n, p in policy.named_parameters() if p.requires_grad and not n.startswith("obs_encoder.")]
