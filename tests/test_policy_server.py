@@ -163,3 +163,28 @@ def test_a_camera_policy_is_served_from_wrist_frames(camera_checkpoint, tmp_path
             # Relative to the TCP (identity orientation: offsets in the task frame), within the demonstrated range:
             # the reaches span +-0.2 m per axis, so +-0.4 m relative (DDIM clips to the normaliser's range).
             assert np.isfinite(pos).all() and np.abs(pos - P0).max() < 0.41
+
+
+def test_the_denoising_steps_are_a_serving_parameter(checkpoint, tmp_path):
+    """params.inference_steps: the sampler's DDIM steps (fewer than the checkpoint's 16 where a CPU cannot keep
+    the task's rate); more than the checkpoint was trained with is refused, naming the parameter."""
+    logs: list[str] = []
+    statuses: list[msgs.ServiceStatus] = []
+    chunks: list[msgs.EETrajectory] = []
+    params = {"checkpoint": str(checkpoint), "device": "cpu", "inference_steps": 2}
+    with server_process(tmp_path, params, logs) as (bus, proc):
+        bus.subscriber("ee/trajectory", chunks.append)
+        bus.subscriber("svc/status", statuses.append, name="policy")
+        ee = EEPublisher(bus)
+        try:
+            wait_for(lambda: len(chunks) >= 2, 90.0, what="two trajectory chunks")
+        finally:
+            ee.stop()
+        assert proc.poll() is None
+    events = "".join(logs) + "".join(s.last_event for s in statuses)
+    assert "16 steps, 2 DDIM steps) on cpu" in events, events[-2000:]
+    logs.clear()
+    with server_process(tmp_path, {**params, "inference_steps": 51}, logs) as (_bus, proc):
+        proc.wait(timeout=90)
+    assert proc.returncode != 0
+    assert "params.inference_steps: 51 is more than the 50 steps" in "".join(logs), "".join(logs)[-2000:]

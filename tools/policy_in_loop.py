@@ -1,6 +1,7 @@
 """A trained diffusion policy in the loop: compose/sim.yaml with a PolicyServer on CHECKPOINT that the WBC follows.
 
     .venv/bin/python tools/policy_in_loop.py CHECKPOINT [--out DIR] [--swap-after-s S] [--seconds 20] [--demos D]
+                                              [--inference-steps N]
 
 The replayed toss of compose/sim.yaml (policy id "a") still runs: it ends the episode (sim-in-the-loop episodes
 end when the policy service is done) and, with --swap-after-s, the WBC follows it first and is handed to the
@@ -34,6 +35,7 @@ def main() -> None:
     p.add_argument("--swap-after-s", type=float, help="follow the replayed toss first, then d from this time")
     p.add_argument("--seconds", type=float, default=20.0, help="seconds of tracking")
     p.add_argument("--demos", type=Path, help="a dataset.zarr.zip: the same motion figures for its demonstrations")
+    p.add_argument("--inference-steps", type=int, help="the server's DDIM steps (default: the checkpoint's)")
     args = p.parse_args()
     if not args.checkpoint.is_file():
         sys.exit(f"{args.checkpoint}: no such checkpoint (give a latest.ckpt that `umi policy train` wrote)")
@@ -45,6 +47,8 @@ def main() -> None:
         doc["services"]["d"] = {"host": "local", "run": "umi_policy.server:PolicyServer", "restart": "no",
                                 "params": {"checkpoint": str(args.checkpoint.resolve()), "device": "cpu",
                                            "cpu_threads": 1}}
+        if args.inference_steps is not None:
+            doc["services"]["d"]["params"]["inference_steps"] = args.inference_steps
         doc["services"]["wbc"]["params"]["policy_id"] = first
 
     compose = isolated_copy(ROOT / "compose" / "sim.yaml", args.out, edit)
@@ -59,13 +63,20 @@ def main() -> None:
 
     ep = run_episode(compose, args.out / "rec", timeout_s=args.seconds + 60.0, during=during,
                      overrides=[f"policy.generate.duration_s={args.seconds + 5.0:g}"])
-    pos, width, t = [], [], []
+    pos, width, t, chunks, d_status = [], [], [], [], None
     for m in read_messages(ep.recording):
         if m.topic.endswith("/ee/state"):
             q = m.message.tcp_in_task.position_m
             pos.append([q.x, q.y, q.z])
             width.append(m.message.gripper_width_m)
             t.append(m.message.header.stamp_ns / 1e9)
+        elif m.topic.endswith("/ee/trajectory") and m.message.policy_id == "d":
+            w = m.message.waypoints
+            chunks.append((np.array([x.time_ns for x in w]) * 1e-9,
+                           np.array([[x.tcp_in_task.position_m.x, x.tcp_in_task.position_m.y,
+                                      x.tcp_in_task.position_m.z] for x in w])))
+        elif m.topic.endswith("/svc/d/status"):
+            d_status = m.message
     pos_m, t_s = np.asarray(pos), np.asarray(t)
     step_m = np.linalg.norm(np.diff(pos_m, axis=0), axis=1)
     s = ep.summary
@@ -79,8 +90,22 @@ def main() -> None:
         "trajectories_refused": s["wbc"].get("rejected_trajectories"),
         "tcp_path_m": float(step_m.sum()),
         "tcp_speed_p995_mps": float(np.percentile(step_m / np.maximum(np.diff(t_s), 1e-3), 99.5)),
-        "gripper_min_m": float(min(width)), "gripper_max_m": float(max(width)), "recording": str(ep.recording),
+        "gripper_min_m": float(min(width)), "gripper_max_m": float(max(width)),
+        # How well d kept its task's rate, and how far each chunk starts from where the one before it had the TCP
+        # at that time (a policy that commits to a motion: small; one that changes its mind each chunk: large).
+        "d": {"loop_rate_hz": d_status.loop_rate_hz, "target_rate_hz": d_status.target_rate_hz,
+              **{k: d_status.metrics.get(k) for k in ("infer_p50_ms", "infer_p99_ms", "inferences",
+                                                     "dropped_late_steps")},
+              "chunk_disagreement_cm_p50": chunk_disagreement_cm(chunks)} if d_status is not None else None,
+        "recording": str(ep.recording),
     }))
+
+
+def chunk_disagreement_cm(chunks: list[tuple[np.ndarray, np.ndarray]]) -> float | None:
+    """Median distance between a chunk's first target and the previous chunk's target at that time (cm)."""
+    gaps = [np.linalg.norm(p1[0] - np.array([np.interp(t1[0], t0, p0[:, i]) for i in range(3)]))
+            for (t0, p0), (t1, p1) in zip(chunks, chunks[1:], strict=False) if t0[0] <= t1[0] <= t0[-1]]
+    return float(100.0 * np.median(gaps)) if gaps else None
 
 
 def demo_motion(dataset: Path) -> dict:

@@ -74,6 +74,9 @@ class PolicyServer(Service):
         input_timeout_s: float = Field(0.3, gt=0.0, le=5.0,
                                        description="no inference on an observation older than this")
         ema: bool = Field(True, description="the EMA weights (UMI deploys these)")
+        inference_steps: int | None = Field(None, ge=1, description="DDIM denoising steps per inference (default: "
+                                            "the checkpoint's, UMI's 16); fewer: faster and coarser, e.g. for a "
+                                            "policy on a CPU that cannot keep its task's rate")
         optimize: Literal["none", "cuda_graph", "cuda_graph_compiled"] = Field(
             "cuda_graph", description="on a GPU, the sampling loop as one CUDA graph (umi_policy.fast); "
                                       "_compiled: over a TorchInductor-compiled copy with GEMM convolutions "
@@ -110,6 +113,11 @@ class PolicyServer(Service):
         self.frequency_hz = float(cfg.frequency_hz or serving.get("frequency_hz")
                                   or (settings.frequency_hz if settings else 10.0))
         pc = self.policy.cfg
+        if cfg.inference_steps is not None:
+            if cfg.inference_steps > pc.num_train_timesteps:
+                raise ComposeError(f"services.{self.name}.params.inference_steps: {cfg.inference_steps} is more than "
+                                   f"the {pc.num_train_timesteps} steps the checkpoint was trained with")
+            pc.num_inference_steps = cfg.inference_steps  # read by the sampler's timesteps (warm-up, below)
         self.executed_steps = int(min(pc.horizon, cfg.executed_steps or serving.get("executed_steps")
                                       or (settings.executed_steps if settings else pc.horizon)))
         self.task_name = task_name or "custom"
@@ -149,7 +157,8 @@ class PolicyServer(Service):
         # The loop runs at the task's rate (the runtime reads cfg.rate_hz after setup).
         self.cfg.rate_hz = self.frequency_hz
         self.event(f"serving {path.name} ({self.task_name}: {self.frequency_hz:g} Hz, {self.executed_steps} of "
-                   f"{pc.horizon} steps) on {self.device}{' as a CUDA graph' if self.sampler.graph else ''}"
+                   f"{pc.horizon} steps, {pc.num_inference_steps} DDIM steps) on {self.device}"
+                   f"{' as a CUDA graph' if self.sampler.graph else ''}"
                    f"{' in bf16' if self.cfg.bf16 else ''}")
 
     # --- inputs (Zenoh's threads: store only) ---------------------------------------------------------------
