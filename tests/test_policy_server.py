@@ -77,6 +77,12 @@ class EEPublisher:
         self.running.clear()
         self.thread.join()
 
+    def __enter__(self) -> EEPublisher:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
 
 def test_server_publishes_timed_chunks_announces_itself_and_stops_on_stale_input(server, checkpoint):
     bus, proc = server
@@ -84,11 +90,8 @@ def test_server_publishes_timed_chunks_announces_itself_and_stops_on_stale_input
     infos: list[msgs.PolicyInfo] = []
     bus.subscriber("ee/trajectory", lambda m: chunks.append((time.time_ns(), m)))
     bus.subscriber("policy/info", infos.append, name="policy")
-    ee = EEPublisher(bus)
-    try:
+    with EEPublisher(bus):
         wait_for(lambda: len(chunks) >= 4, 90.0, what="four trajectory chunks")
-    finally:
-        ee.stop()
     for _received_ns, m in chunks:
         assert m.policy_id == "policy"
         t = np.array([w.time_ns for w in m.waypoints])
@@ -175,11 +178,8 @@ def test_the_denoising_steps_are_a_serving_parameter(checkpoint, tmp_path):
     with server_process(tmp_path, params, logs) as (bus, proc):
         bus.subscriber("ee/trajectory", chunks.append)
         bus.subscriber("svc/status", statuses.append, name="policy")
-        ee = EEPublisher(bus)
-        try:
+        with EEPublisher(bus):
             wait_for(lambda: len(chunks) >= 2, 90.0, what="two trajectory chunks")
-        finally:
-            ee.stop()
         assert proc.poll() is None
     events = "".join(logs) + "".join(s.last_event for s in statuses)
     assert "16 steps, 2 DDIM steps) on cpu" in events, events[-2000:]
