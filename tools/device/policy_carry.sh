@@ -5,10 +5,13 @@
 # (git-ignored, so it travels only where a call names it):
 #   .dev/whl/     diffusers and what it needs beyond the machine's torch/timm, the UMI dataset's zarr stack, pytest,
 #                 mcap's compression packages
-#   .dev/demosA/  .dev/demosB/   the two parts of toss96_64.zarr.zip (cat them back together there)
+#   .dev/demos/toss96_64.zarr.zip and its parts .dev/dpart0/, .dev/dpart1/, ... (40 MiB each: with the ~10 MiB
+#                 tree a call carries, one part and a returned checkpoint of ~13 MiB stay under 64 MiB; a 54 MiB
+#                 part was refused there on 2026-12-24); --init CKPT copies a checkpoint into the last part's folder
 #   .dev/gl/      the GL loader packages (glvnd, EGL, Vulkan; 0.4 MB) that let MuJoCo render with EGL there:
 #                 `for f in .dev/gl/*.deb; do dpkg -x $f /; done; ldconfig` at the start of each call carrying them
-# Usage: bash tools/device/policy_carry.sh [--no-demos]   (needs `make venv` first; ~3 minutes on a 2-core VM)
+# Usage: bash tools/device/policy_carry.sh [--no-demos] [--init CKPT]   (needs `make venv` first; ~10 minutes on a
+# 2-core VM); it prints the calls to make.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY=.venv/bin/python
@@ -39,12 +42,35 @@ apt-get -q "${apt_amd64[@]}" update > /dev/null
   libgles2 > /dev/null)
 echo "GL loaders: $(ls .dev/gl | wc -l) packages, $(du -sh .dev/gl | cut -f1) in .dev/gl"
 
-if [ "${1:-}" != "--no-demos" ]; then
-  rm -rf .dev/demos .dev/demosA .dev/demosB && mkdir -p .dev/demos .dev/demosA .dev/demosB
-  .venv/bin/umi policy demos -o .dev/demos/toss96_64.zarr.zip --kind toss --count 64 --image-px 96 --workers 2
-  split -b 55M -d .dev/demos/toss96_64.zarr.zip .dev/demos/dpart.
-  mv .dev/demos/dpart.00 .dev/demosA/ && mv .dev/demos/dpart.01 .dev/demosB/
-  [ ! -e .dev/demos/dpart.02 ] || { echo "the demonstrations need more than two 55 MB parts" >&2; exit 1; }
-  echo "demonstrations: .dev/demos/toss96_64.zarr.zip ($(du -sh .dev/demos/toss96_64.zarr.zip | cut -f1)), parts" \
-       "in .dev/demosA and .dev/demosB"
+demos=1 init=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --no-demos) demos=0 ;;
+    --init) init="$2"; shift ;;
+    *) echo "unknown option $1 (use --no-demos, --init CKPT)" >&2; exit 2 ;;
+  esac
+  shift
+done
+if [ "$demos" = 1 ]; then
+  rm -rf .dev/demos .dev/dpart* && mkdir -p .dev/demos
+  # Version-3 tosses (4.7-6.2 s) held at their rest pose to 8 s, so that "done" is in the data (docs/policy.md,
+  # fifth try): 154.5 MB at commit 9500b34.
+  .venv/bin/umi policy demos -o .dev/demos/toss96_64.zarr.zip --kind toss --count 64 --image-px 96 --workers 2 \
+    --duration 8
+  split -b 40M -d -a 1 .dev/demos/toss96_64.zarr.zip .dev/demos/dpart.
+  parts=(.dev/demos/dpart.*)
+  for f in "${parts[@]}"; do k="${f##*.}"; mkdir -p ".dev/dpart$k" && mv "$f" ".dev/dpart$k/"; done
+  last=$(( ${#parts[@]} - 1 ))
+  [ -z "$init" ] || cp "$init" ".dev/dpart$last/init.ckpt"
+  echo "demonstrations: .dev/demos/toss96_64.zarr.zip ($(du -sh .dev/demos/toss96_64.zarr.zip | cut -f1)) in" \
+       "${#parts[@]} parts. The calls, back to back:"
+  echo "  carry [\".dev/whl\"]: python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site2 .dev/whl/*.whl"
+  for k in $(seq 0 $(( last - 1 ))); do
+    echo "  carry [\".dev/dpart$k\"]: mkdir -p /tmp/demos && cp .dev/dpart$k/dpart.$k /tmp/demos/"
+  done
+  echo "  carry [\".dev/dpart$last\"]: cp .dev/dpart$last/dpart.$last /tmp/demos/ && cat /tmp/demos/dpart.* >" \
+       "/tmp/demos/toss96_64.zarr.zip && export PYTHONPATH=/tmp/site2 && source tools/device/setup.sh && python" \
+       "tools/device/policy_train_job.py --demos /tmp/demos/toss96_64.zarr.zip --encoder small_cnn --down-dims" \
+       "64,128,256 --lr 1e-3 --minutes M --load-workers 12 --return-checkpoint" \
+       "${init:+--init-from .dev/dpart$last/init.ckpt }> \$OUT/ptrain.txt 2>&1"
 fi

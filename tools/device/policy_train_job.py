@@ -22,7 +22,7 @@ then, after the bundle and the wheels: python tools/device/policy_train_job.py -
 Wheels: diffusers and what it needs, and for reading the dataset zarr 2, numcodecs, imagecodecs (JPEG-XL),
 asciitree, fasteners, and numcodecs' deprecated + wrapt (without deprecated the dataset does not open there: found
 on 2026-12-14), all cp312 at the .venv's versions: `bash tools/device/policy_carry.sh` fetches them into .dev/whl/
-(and renders the toss demonstrations, split for two calls, into .dev/demosA/ and .dev/demosB/), carried in one
+(and renders the toss demonstrations, split in 40 MiB parts, into .dev/dpart0/, .dev/dpart1/, ...), carried in one
 call: python3 -m pip install -q --no-index --no-deps --target /tmp/site2 .dev/whl/*.whl, then
 PYTHONPATH=/tmp/site2:/tmp/site.
 """
