@@ -31,9 +31,6 @@ from umi_traj.trajset import DEFAULT_RATE_HZ, ROBOT_BASE_START_M, TrajectorySet,
 # 2: the toss kept within the arm's reach from the standing start (its x window below; 1 threw up to 0.5 m ahead).
 # 3: the toss's wind-up turned to a pose the arm reaches there (wrist flexed down, not cocked up; further ahead).
 GENERATOR_VERSION = 3
-# Versions `generate(..., version=N)` makes again, trajectory for trajectory (2: the same script, TOSS_V2's
-# ranges): held-out sets that committed results were evaluated on. Version 1's script differed.
-GENERATOR_VERSIONS = (2, 3)
 GRIPPER_MAX_M = SPEC.gripper_width_range_m[1]
 # Mean speed of a reach; the minimum-jerk peak is 1.875x this (human reaching peaks below ~1 m/s).
 REACH_MPS = (0.3, 0.5)
@@ -183,6 +180,11 @@ RANDOM = {
 }
 
 RANGES: dict[str, dict[str, Any]] = {"toss": TOSS, "pick": PICK, "push": PUSH, "reorient": REORIENT, "random": RANDOM}
+# The versions `generate(..., version=N)` makes again, trajectory for trajectory, with their ranges (2: the same
+# script with TOSS_V2; only the toss changed in version 3): held-out sets that committed results were evaluated
+# on. Version 1's script differed.
+RANGES_BY_VERSION: dict[int, dict[str, dict[str, Any]]] = {2: {**RANGES, "toss": TOSS_V2}, GENERATOR_VERSION: RANGES}
+GENERATOR_VERSIONS = tuple(RANGES_BY_VERSION)
 DEFAULT_COUNT = {"toss": 100, "pick": 100, "push": 100, "reorient": 100, "random": 400}  # random: the official 400
 # Bounds every trajectory of a kind stays in (x, y, z), m; tests check them on many seeds.
 WORKSPACE_M = {
@@ -330,9 +332,9 @@ def toss(rng: np.random.Generator, rate_hz: float, R: dict[str, Any] = TOSS) -> 
     return b, params
 
 
-def pick(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[str, Any]]:
+def pick(rng: np.random.Generator, rate_hz: float, R: dict[str, Any] = PICK
+         ) -> tuple[MotionBuilder, dict[str, Any]]:
     """Reach, descend, close the gripper, lift, carry, place, open, retreat, back to rest."""
-    R = PICK
     b = _start(rng, R, rate_hz)
     z0 = float(b.position_m[2])
     w_open = b.width_m
@@ -373,10 +375,10 @@ def pick(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[
     return b, params
 
 
-def push(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[str, Any]]:
+def push(rng: np.random.Generator, rate_hz: float, R: dict[str, Any] = PUSH
+         ) -> tuple[MotionBuilder, dict[str, Any]]:
     """Approach with closed fingers, touch down gently, push slowly (0.05-0.2 m/s) along a line or an arc on the
     table plane, dwell, lift off, back to rest."""
-    R = PUSH
     b = _start(rng, R, rate_hz)
     z0 = float(b.position_m[2])
     w_open = b.width_m
@@ -429,10 +431,10 @@ def push(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[
     return b, params
 
 
-def reorient(rng: np.random.Generator, rate_hz: float) -> tuple[MotionBuilder, dict[str, Any]]:
+def reorient(rng: np.random.Generator, rate_hz: float, R: dict[str, Any] = REORIENT
+             ) -> tuple[MotionBuilder, dict[str, Any]]:
     """Hold an object, bring it to a work point, then several precise wrist rotations (30-90 deg about tool
     axes or random axes, never more than 90 deg from the home orientation) with small position changes and pauses."""
-    R = REORIENT
     b = _start(rng, R, rate_hz)
     z0 = float(b.position_m[2])
     w_open = b.width_m
@@ -523,7 +525,7 @@ def generate(
     if version not in GENERATOR_VERSIONS:
         raise ValueError(f"generator version {version} cannot be made again: this umi_traj makes versions "
                          f"{', '.join(map(str, GENERATOR_VERSIONS))}")
-    ranges = TOSS_V2 if (kind, version) == ("toss", 2) else RANGES[kind]  # only the toss changed in version 3
+    ranges = RANGES_BY_VERSION[version][kind]
     count = DEFAULT_COUNT[kind] if count is None else int(count)
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
@@ -537,7 +539,7 @@ def generate(
             b, params = random_walk(rng, rate_hz, duration_s)
             t, pos, quat, width = b.sample(params["duration_s"])
         else:
-            b, params = toss(rng, rate_hz, ranges) if kind == "toss" else KINDS[kind](rng, rate_hz)
+            b, params = KINDS[kind](rng, rate_hz, ranges)
             t, pos, quat, width = b.sample(duration_s)
         trajectories.append((t, pos, quat, width))
         infos.append({"kind": kind, "events_s": b.events_s, "params": params})
