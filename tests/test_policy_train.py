@@ -244,7 +244,7 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
             return root["meta"]["episode_ends"][:], {k: root["data"][k][:] for k in root["data"].array_keys()}
 
     out = umi_cli("policy", "demos", "-o", str(tmp_path / "demos.zarr.zip"), "--kind", "pick", "--count", "2",
-                  "--image-px", "32", "--duration", "2", timeout_s=300)
+                  "--image-px", "32", "--duration", "2.5", timeout_s=300)
     assert out.returncode == 0, out.stderr
     ends, data = read(tmp_path / "demos.zarr.zip")
     with open_replay_buffer(tmp_path / "demos.zarr.zip") as root:  # what made it, on the root group
@@ -254,21 +254,26 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
     assert not list(tmp_path.glob("*.partial"))  # the writer's working directory is gone
     # Two worker processes write the same dataset, in the same order.
     out = umi_cli("policy", "demos", "-o", str(tmp_path / "par.zarr.zip"), "--kind", "pick", "--count", "2",
-                  "--image-px", "32", "--duration", "2", "--workers", "2", timeout_s=300)
+                  "--image-px", "32", "--duration", "2.5", "--workers", "2", timeout_s=300)
     assert out.returncode == 0, out.stderr
     par_ends, par = read(tmp_path / "par.zarr.zip")
     assert list(par_ends) == list(ends) and sorted(par) == sorted(data)
     assert all(np.array_equal(par[k], data[k]) for k in data)
-    n = int(np.floor(2.0 * UMI_FPS)) + 1
+    n = int(np.floor(2.5 * UMI_FPS)) + 1
     assert list(ends) == [n, 2 * n] and data["camera0_rgb"].shape == (2 * n, 32, 32, 3)
     # Each motion relative to its start, played from the standing robot's TCP (both episodes start there).
-    ts = generate("pick", count=2, seed=0, duration_s=2.0)
+    ts = generate("pick", count=2, seed=0, duration_s=2.5)  # each grasps its object before 2.5 s
     g = ts.sample(0, np.arange(n) / UMI_FPS)
     played = pose_from_rotvec(data["robot0_eef_pos"][:n], data["robot0_eef_rot_axis_angle"][:n])
     generated = pose_from_quat(g.pos_m, g.quat_wxyz)
     assert np.allclose(relative(played[0], played), relative(generated[0], generated), atol=1e-5)
     assert np.allclose(data["robot0_eef_pos"][0], data["robot0_eef_pos"][n], atol=1e-9)
     assert np.allclose(data["robot0_demo_start_pose"][n:, :3], data["robot0_eef_pos"][n], atol=1e-6)
+    # Each pick's object (the scene's prop) rests where its TCP grasps it, as wide as the gripper closes on it.
+    for k, (prop, info) in enumerate(zip(made_by["props"], ts.meta["trajectories"], strict=True)):
+        assert prop["size_m"] == pytest.approx(info["params"]["object_width_m"])
+        at_grasp = round(info["events_s"]["grasp_s"] * UMI_FPS) + k * n
+        assert np.linalg.norm(np.array(prop["position_m"]) - data["robot0_eef_pos"][at_grasp]) < 0.01
     # The camera moves with the gripper: the views change along the demonstration and differ from the start.
     frames = data["camera0_rgb"][:n].astype(np.float32)
     assert np.abs(frames[-1] - frames[0]).mean() > 5.0

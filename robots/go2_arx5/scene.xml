@@ -29,5 +29,11 @@
       <geom name="table_leg" type="box" size="0.03 0.03 0.145" pos="0 0 0.145" rgba="0.45 0.3 0.2 1" contype="1" conaffinity="2"/>
       <geom name="cup" type="cylinder" size="0.035 0.05" pos="-0.1 0.05 0.36" rgba="0.85 0.15 0.15 1" contype="1" conaffinity="2"/>
     </body>
+    <!-- The object of a toss or a pick (umi_sim.prop moves it: on its place before the grasp, in the fingers until
+         the release, thrown after): a mocap body, drawn but without contacts. Out of sight below the floor unless
+         the simulator (params.prop) or a demonstration places it; its size is set where it is placed. -->
+    <body name="prop" mocap="true" pos="0 0 -1">
+      <geom name="prop" type="box" size="0.02 0.02 0.02" rgba="0.15 0.55 0.95 1" contype="0" conaffinity="0"/>
+    </body>
   </worldbody>
 </mujoco>

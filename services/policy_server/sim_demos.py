@@ -5,8 +5,13 @@ a trajectory of ``umi traj generate`` (toss, pick, push, reorient), seen by the 
 robot moved rigidly so that its TCP follows the motion, in the simulator's scene (floor, table), sampled at
 UMI's 59.94 fps and rendered headless. Of the robot only the camera's link and what hangs on it are drawn (the
 gripper in the corner of the view, as a UMI GoPro sees its fingers and as the wrist camera sees them in the
-loop); the rest of it is hidden. It is written with umi_traj.replay_buffer as UMI lays a dataset out: TCP pose
-(position, rotation vector) in the task frame, gripper width, start and end poses, JPEG-XL frames.
+loop); the rest of it is hidden. Where the motion grasps an object (a toss, a pick: its ``grasp_s`` event and
+``object_width_m``), the scene's prop is that object (umi_sim.prop, the simulator's own rules): a cube of the
+object's width where the TCP grasps it, in the fingers until the gripper opens, thrown after; so the wrist view
+shows the task's phase, and the simulator's ``params.prop`` puts the same cube in the loop. Each episode's
+placement is in the dataset's attrs (``umi_on_legs.props``). It is written with umi_traj.replay_buffer as UMI
+lays a dataset out: TCP pose (position, rotation vector) in the task frame, gripper width, start and end poses,
+JPEG-XL frames.
 
 Placement: each motion is played relative to its start from the TCP pose of the robot standing on the
 simulator's floor (standing_tcp_in_world), as the replay policy plays it in the loop relative to the current
@@ -25,6 +30,7 @@ import numpy as np
 
 from umi_policy.pose_repr import pose_from_quat, relative
 from umi_sim.model import RobotModel  # first: umi_sim chooses headless EGL before MuJoCo is imported
+from umi_sim.prop import PROP_BODY, Prop
 from umi_traj.generators import generate
 from umi_traj.replay_buffer import UMI_FPS, ReplayBufferWriter, encode_frames
 from umi_traj.rotations import quat_from_matrix, quat_to_rotvec
@@ -96,10 +102,22 @@ class DemoRenderer:
             raise ValueError(f"image size {image_px} px exceeds the scene's offscreen buffer "
                              f"{vis.offwidth}x{vis.offheight}")
         self.renderer = mujoco.Renderer(self.mj, image_px, image_px)
+        prop = self.mj.body(PROP_BODY)
+        self._prop_mocap, self._prop_geom = int(prop.mocapid[0]), int(prop.geomadr[0])
+        self._prop_hidden = self.data.mocap_pos[self._prop_mocap].copy()
 
-    def render(self, tcp_in_world: np.ndarray) -> np.ndarray:
+    def place_prop(self, size_m: float | None) -> None:
+        """The prop this size for the next frames (render's ``prop`` poses it), or out of sight (None)."""
+        if size_m is not None:
+            self.mj.geom_size[self._prop_geom] = size_m / 2
+        else:
+            self.data.mocap_pos[self._prop_mocap] = self._prop_hidden
+
+    def render(self, tcp_in_world: np.ndarray, prop: Prop | None = None) -> np.ndarray:
         import mujoco
 
+        if prop is not None:
+            self.data.mocap_pos[self._prop_mocap], self.data.mocap_quat[self._prop_mocap] = prop.pos_m, prop.quat_wxyz
         base = tcp_in_world @ self._tcp_to_base
         # The free joint (qpos[:FREE_QPOS], umi_sim.model): position, then orientation (w, x, y, z).
         self.data.qpos[:3] = base[:3, 3]
@@ -121,24 +139,49 @@ def _start_worker(image_px: int) -> None:
     _worker_renderer = DemoRenderer(image_px)
 
 
-def _episode(job: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]) -> dict:
-    """One demonstration: the motion resampled at ``fps``, rendered and JPEG-XL-encoded (in the worker: encoding
-    is the slow part), with UMI's low-dim keys."""
-    time_s, pos_m, quat_wxyz, width_m, fps = job
-    t = np.arange(int(np.floor(time_s[-1] * fps)) + 1) / fps
+def _in_world(stand_tcp: np.ndarray, time_s, pos_m, quat_wxyz, width_m, t: np.ndarray):
+    """The motion at times ``t``, relative to its start and played from the standing robot's TCP (4x4 world
+    poses), with its gripper widths: as the replay policy plays it in the loop (relative to the current TCP), so
+    the demonstrations begin with the view the robot has there."""
     s = resample(time_s, pos_m, quat_wxyz, width_m, t)
-    # The motion relative to its start, played from the standing robot's TCP: as the replay policy plays it in
-    # the loop (relative to the current TCP), so the demonstrations begin with the view the robot has there.
-    poses = _worker_renderer.stand_tcp @ relative(pose_from_quat(s.pos_m[0], s.quat_wxyz[0]),
-                                                  pose_from_quat(s.pos_m, s.quat_wxyz))
-    frames = encode_frames(np.stack([_worker_renderer.render(p) for p in poses]))
+    start = pose_from_quat(pos_m[0], quat_wxyz[0])
+    return stand_tcp @ relative(start, pose_from_quat(s.pos_m, s.quat_wxyz)), s.gripper_width_m
+
+
+def prop_place(stand_tcp: np.ndarray, time_s, pos_m, quat_wxyz, width_m, info: dict) -> dict | None:
+    """Where a demonstration's object rests (its centre at the TCP's grasp pose, in the world) and its size, for
+    a motion that grasps one (``grasp_s`` event, ``object_width_m``) before it ends (--duration may cut it);
+    None for the others."""
+    grasp_s, size_m = info.get("events_s", {}).get("grasp_s"), info.get("params", {}).get("object_width_m")
+    if grasp_s is None or size_m is None or grasp_s > time_s[-1]:
+        return None
+    pose, _ = _in_world(stand_tcp, time_s, pos_m, quat_wxyz, width_m, np.array([grasp_s]))
+    return {"position_m": pose[0, :3, 3].tolist(), "quat_wxyz": quat_from_matrix(pose[0, :3, :3]).tolist(),
+            "size_m": float(size_m)}
+
+
+def _episode(job: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, dict | None]) -> dict:
+    """One demonstration: the motion resampled at ``fps``, rendered (with its object, if it has one) and
+    JPEG-XL-encoded (in the worker: encoding is the slow part), with UMI's low-dim keys."""
+    time_s, pos_m, quat_wxyz, width_m, fps, place = job
+    t = np.arange(int(np.floor(time_s[-1] * fps)) + 1) / fps
+    r = _worker_renderer
+    poses, widths = _in_world(r.stand_tcp, time_s, pos_m, quat_wxyz, width_m, t)
+    prop = None if place is None else Prop(place["position_m"], place["quat_wxyz"], size_m=place["size_m"])
+    r.place_prop(None if prop is None else prop.size_m)
+    images = []
+    for ti, pose, w in zip(t, poses, widths, strict=True):
+        if prop is not None:
+            prop.update(float(ti), pose[:3, 3], quat_from_matrix(pose[:3, :3]), float(w))
+        images.append(r.render(pose, prop))
+    frames = encode_frames(np.stack(images))
     pos = poses[:, :3, 3]
     rotvec = quat_to_rotvec(quat_from_matrix(poses[:, :3, :3]))
     start = np.concatenate((pos[0], rotvec[0]))
     end = np.concatenate((pos[-1], rotvec[-1]))
     n = len(t)
     return {"robot0_eef_pos": pos, "robot0_eef_rot_axis_angle": rotvec,
-            "robot0_gripper_width": s.gripper_width_m[:, None],
+            "robot0_gripper_width": widths[:, None],
             "robot0_demo_start_pose": np.repeat(start[None], n, 0),
             "robot0_demo_end_pose": np.repeat(end[None], n, 0), "camera0_rgb": frames}
 
@@ -168,10 +211,14 @@ def generate_demos(kind: str, count: int, out: str | Path, *, seed: int = 0, ima
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     ts = generate(kind, count=count, seed=seed, duration_s=duration_s)
-    jobs = [(tr.time_s, tr.pos_m, tr.quat_wxyz, tr.gripper_width_m, fps) for tr in (ts[k] for k in range(len(ts)))]
+    stand_tcp = standing_tcp_in_world(RobotModel())
+    motions = [(tr.time_s, tr.pos_m, tr.quat_wxyz, tr.gripper_width_m) for tr in (ts[k] for k in range(len(ts)))]
+    places = [prop_place(stand_tcp, *m, info) for m, info in zip(motions, ts.meta["trajectories"], strict=True)]
+    jobs = [(*m, fps, place) for m, place in zip(motions, places, strict=True)]
     # Which trajectories were demonstrated: their generator's version decides what a policy trained on them saw.
     made_by = {"umi_on_legs": {"trajectories": ts.meta["source"], "generator": {
-        k: ts.meta["generator"][k] for k in ("name", "version")}, "image_px": image_px, "fps": fps}}
+        k: ts.meta["generator"][k] for k in ("name", "version")}, "image_px": image_px, "fps": fps,
+        "props": places}}
     with ReplayBufferWriter(out, attrs=made_by) as writer, _rendered(jobs, image_px, workers) as episodes:
         for done, ep in enumerate(episodes, 1):
             writer.append(ep)

@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 class Snapshot:
     qpos: np.ndarray
     stamp_ns: int
+    prop: tuple[np.ndarray, np.ndarray] | None = None  # the prop's position and quaternion (umi_sim.prop)
 
 
 CAMERA_NICE = 10
@@ -79,9 +80,11 @@ class WristCamera:
         if self.error:
             raise RuntimeError(self.error)
 
-    def submit(self, robot_index: int, qpos: np.ndarray, stamp_ns: int) -> None:
+    def submit(self, robot_index: int, qpos: np.ndarray, stamp_ns: int,
+               prop: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         with self._cond:
-            self._pending[robot_index] = Snapshot(qpos.copy(), stamp_ns)
+            self._pending[robot_index] = Snapshot(qpos.copy(), stamp_ns,
+                                                  None if prop is None else (prop[0].copy(), prop[1].copy()))
             self._submitted += 1
             mine = self._submitted
             self._cond.notify_all()
@@ -104,6 +107,8 @@ class WristCamera:
         t0 = time.perf_counter()
         data, renderer = self._data, self._renderer
         data.qpos[:] = snap.qpos
+        if snap.prop is not None:
+            data.mocap_pos[self.model.prop_mocap_id], data.mocap_quat[self.model.prop_mocap_id] = snap.prop
         mujoco.mj_kinematics(self.model.mj, data)
         mujoco.mj_camlight(self.model.mj, data)
         renderer.update_scene(data, camera=self.model.spec.camera.name)

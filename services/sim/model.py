@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 from umi_robots import RobotSpec, load_spec
+from umi_sim.prop import PROP_BODY
 
 FREE_QPOS = 7  # a free joint's qpos: position (3) + quaternion (4)
 FREE_QVEL = 6  # its qvel: linear velocity in the world frame (3) + angular velocity in the body frame (3)
@@ -92,6 +93,10 @@ class RobotModel:
                 self.acc_stage_mask[m.sensor_adr[i]:m.sensor_adr[i] + m.sensor_dim[i]] = True
         self.foot_geom_ids = np.array([m.geom(g).id for g in self.spec.foot_geoms])
         self.floor_geom_id = m.geom("floor").id if scene else -1
+        # The scene's prop (umi_sim.prop): a mocap body with one geom; -1 where the scene has none.
+        prop = m.body(PROP_BODY) if scene and PROP_BODY in {m.body(i).name for i in range(m.nbody)} else None
+        self.prop_mocap_id = int(prop.mocapid[0]) if prop is not None else -1
+        self.prop_geom_id = int(prop.geomadr[0]) if prop is not None else -1
 
         key = m.key(self.spec.home_keyframe)
         self.home_qpos = np.array(key.qpos)

@@ -24,7 +24,7 @@ import time
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from umi_core import msgs
 from umi_core.clock import now_ns
@@ -32,9 +32,21 @@ from umi_core.service import Service, ServiceConfig, Tick
 from umi_sim.backend import Backend, RobotState, make_backend
 from umi_sim.model import RobotModel
 from umi_sim.pd import CommandChecker, CommandRejected, PdTargets
+from umi_sim.prop import Prop
 
 MAX_STEPS_PER_QUERY = 20_000  # 100 s at 5 ms: one lockstep query may not freeze the service for longer
 MAX_CATCH_UP_S = 0.25  # real time: beyond this lag the sim stops catching up (and its real-time factor drops)
+
+
+class PropConfig(BaseModel):
+    """The object of a toss for the wrist camera (umi_sim.prop): where it rests until the gripper closes on it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    position_m: tuple[float, float, float] = Field(description="its centre in the world (= the sim task frame)")
+    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    size_m: float = Field(0.04, gt=0.005, le=0.09, description="the cube's side: the gripper's width on it")
+    grasp_radius_m: float = Field(0.04, gt=0.0, le=0.2, description="the TCP this near it when the fingers close")
 
 
 class SimConfig(ServiceConfig):
@@ -52,6 +64,7 @@ class SimConfig(ServiceConfig):
     camera_width_px: int = Field(224, ge=16)
     camera_height_px: int = Field(224, ge=16)
     jpeg_quality: int = Field(90, ge=10, le=100)
+    prop: PropConfig | None = Field(None, description="an object for the camera to see (each robot its own)")
 
     @model_validator(mode="after")
     def _rates(self) -> SimConfig:
@@ -81,6 +94,9 @@ class SimRobot:
         self.mode = self.HOLD
         self.last_command_step = -1
         self.gripper_width_m = self.spec.gripper_width_range_m[1]
+        p = sim.cfg.prop
+        self.prop = None if p is None else Prop(p.position_m, p.quat_wxyz, size_m=p.size_m,
+                                                grasp_radius_m=p.grasp_radius_m)
         self.received = self.rejected = self.timeouts = 0
         self._sim = sim
         self._js = msgs.JointState(joint_order_crc32=self.spec.joint_order_crc32)
@@ -154,6 +170,11 @@ class SimRobot:
         js.foot_force_n[:] = s.foot_force_n
         js.gripper_width_m = self.gripper_width_m
         self.state_pub.publish(js, stamp_ns=stamp_ns)
+        if self.prop is not None:
+            ev = self.prop.update(s.sim_time_s, s.tcp_pos_m, s.tcp_quat_wxyz, self.gripper_width_m)
+            if ev is not None:
+                self._sim.event(f"{self.id}: prop {ev.name} at {ev.t_s:.2f} s"
+                                + (f", {ev.speed_mps:.2f} m/s" if ev.name == "released" else ""))
 
         t = self._truth
         t.sim_time_s = s.sim_time_s
@@ -207,6 +228,11 @@ class SimService(Service):
         self._rtf_window: collections.deque[tuple[float, float]] = collections.deque(maxlen=400)
         self.camera = None
         self.robots: list[SimRobot] = []
+        if cfg.prop is not None:
+            if self.model.prop_mocap_id < 0:
+                raise ValueError(f"params.prop: the scene of {cfg.robot_model} has no prop body to place "
+                                 "(robots/<model>/scene.xml); remove params.prop or add the body")
+            self.model.mj.geom_size[self.model.prop_geom_id] = cfg.prop.size_m / 2
         if cfg.camera_rate_hz:
             from umi_sim.camera import WristCamera
 
@@ -246,7 +272,8 @@ class SimService(Service):
                 if self.camera is not None and nxt % self.camera_every == 0:
                     stamp = self._stamp_ns()
                     for r in self.robots:
-                        self.camera.submit(r.index, self.backend.qpos(r.index), stamp)
+                        prop = None if r.prop is None else (r.prop.pos_m, r.prop.quat_wxyz)
+                        self.camera.submit(r.index, self.backend.qpos(r.index), stamp, prop)
 
     def _stamp_ns(self) -> int:
         # Lockstep: simulated time on an epoch fixed at start (deterministic); real time: the wall clock.
