@@ -1,14 +1,16 @@
 """A trained diffusion policy in the loop: compose/sim.yaml with a PolicyServer on CHECKPOINT that the WBC follows.
 
     .venv/bin/python tools/policy_in_loop.py CHECKPOINT [--out DIR] [--swap-after-s S] [--seconds 20] [--demos D]
-                                              [--inference-steps N]
+                                              [--inference-steps N] [--prop-episode K]
 
 The replayed toss of compose/sim.yaml (policy id "a") still runs: it ends the episode (sim-in-the-loop episodes
 end when the policy service is done) and, with --swap-after-s, the WBC follows it first and is handed to the
 diffusion server ("d") that many seconds into tracking (`umi policy use d`), so the server starts from a
 replayed, open-gripper pose instead of stand-up's. Prints one JSON line: tracking error against the followed
 targets, fell, the chunks the WBC accepted and refused, and what the TCP did (path length, 99.5th-percentile
-speed, gripper range), from the episode's MCAP.
+speed, gripper range), from the episode's MCAP. --prop-episode K (with --demos) puts the toss's object in the
+scene where that demonstration had it (the simulator's params.prop, umi_sim.prop; the dataset's attrs
+umi_on_legs.props) and adds what became of it: the simulator's prop events (grasped, released at a speed, landed).
 """
 
 from __future__ import annotations
@@ -36,9 +38,11 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=20.0, help="seconds of tracking")
     p.add_argument("--demos", type=Path, help="a dataset.zarr.zip: the same motion figures for its demonstrations")
     p.add_argument("--inference-steps", type=int, help="the server's DDIM steps (default: the checkpoint's)")
+    p.add_argument("--prop-episode", type=int, help="with --demos: the object where this demonstration had it")
     args = p.parse_args()
     if not args.checkpoint.is_file():
         sys.exit(f"{args.checkpoint}: no such checkpoint (give a latest.ckpt that `umi policy train` wrote)")
+    prop = demo_prop(args.demos, args.prop_episode) if args.prop_episode is not None else None
     os.environ.setdefault("UMI_STATE_DIR", str(args.out / "state"))
     first = "a" if args.swap_after_s is not None else "d"
 
@@ -50,6 +54,8 @@ def main() -> None:
         if args.inference_steps is not None:
             doc["services"]["d"]["params"]["inference_steps"] = args.inference_steps
         doc["services"]["wbc"]["params"]["policy_id"] = first
+        if prop is not None:
+            doc["services"]["sim"]["params"]["prop"] = prop
 
     compose = isolated_copy(ROOT / "compose" / "sim.yaml", args.out, edit)
     swapped: dict = {}
@@ -63,7 +69,7 @@ def main() -> None:
 
     ep = run_episode(compose, args.out / "rec", timeout_s=args.seconds + 60.0, during=during,
                      overrides=[f"policy.generate.duration_s={args.seconds + 5.0:g}"])
-    pos, width, t, chunks, d_status = [], [], [], [], None
+    pos, width, t, chunks, d_status, prop_events = [], [], [], [], None, []
     for m in read_messages(ep.recording):
         if m.topic.endswith("/ee/state"):
             q = m.message.tcp_in_task.position_m
@@ -77,6 +83,9 @@ def main() -> None:
                                       x.tcp_in_task.position_m.z] for x in w])))
         elif m.topic.endswith("/svc/d/status"):
             d_status = m.message
+        elif m.topic.endswith("/svc/sim/status") and " prop " in m.message.last_event:
+            if m.message.last_event not in prop_events:
+                prop_events.append(m.message.last_event)
     pos_m, t_s = np.asarray(pos), np.asarray(t)
     step_m = np.linalg.norm(np.diff(pos_m, axis=0), axis=1)
     s = ep.summary
@@ -97,8 +106,23 @@ def main() -> None:
               **{k: d_status.metrics.get(k) for k in ("infer_p50_ms", "infer_p99_ms", "inferences",
                                                      "dropped_late_steps")},
               "chunk_disagreement_cm_p50": chunk_disagreement_cm(chunks)} if d_status is not None else None,
+        **({"prop": prop, "prop_events": prop_events} if prop is not None else {}),
         "recording": str(ep.recording),
     }))
+
+
+def demo_prop(dataset: Path | None, episode: int) -> dict:
+    """Where demonstration ``episode`` of ``dataset`` had its object (umi_policy.sim_demos writes it there)."""
+    from umi_traj.replay_buffer import open_replay_buffer
+
+    if dataset is None:
+        sys.exit("--prop-episode needs --demos: the dataset whose demonstration places the object")
+    with open_replay_buffer(dataset) as root:
+        props = dict(root.attrs).get("umi_on_legs", {}).get("props")
+    if not props or not 0 <= episode < len(props) or props[episode] is None:
+        sys.exit(f"{dataset}: no object placed for episode {episode} (datasets rendered with the scene's prop "
+                 f"record one per grasping demonstration; this one has {len(props or [])})")
+    return props[episode]
 
 
 def chunk_disagreement_cm(chunks: list[tuple[np.ndarray, np.ndarray]]) -> float | None:

@@ -54,7 +54,7 @@ done
 if [ "$demos" = 1 ]; then
   rm -rf .dev/demos .dev/dpart* && mkdir -p .dev/demos
   # Version-3 tosses (4.7-6.2 s) held at their rest pose to 8 s, so that "done" is in the data (docs/policy.md,
-  # fifth try): 154.5 MB at commit 9500b34.
+  # fifth try): 154.5 MB at commit 9500b34; with each toss's object in view (the scene's prop) since abe2796.
   .venv/bin/umi policy demos -o .dev/demos/toss96_64.zarr.zip --kind toss --count 64 --image-px 96 --workers 2 \
     --duration 8
   split -b 40M -d -a 1 .dev/demos/toss96_64.zarr.zip .dev/demos/dpart.
