@@ -295,14 +295,27 @@ live.update_scene(d, camera=robot.spec.camera.name)
 tcp = np.eye(4)
 tcp[:3, :3] = d.site_xmat[robot.tcp_site_id].reshape(3, 3)
 tcp[:3, 3] = d.site_xpos[robot.tcp_site_id]
-print(np.abs(live.render().astype(float) - r.render(tcp).astype(float)).mean())
+without_prop = r.render(tcp).astype(float)
+print(np.abs(live.render().astype(float) - without_prop).mean())
+# The prop (umi_sim.prop) 15 cm ahead of the TCP, placed as the simulator places it (umi_sim.camera's posing).
+from umi_sim.prop import Prop
+prop = Prop(tcp[:3, 3] + tcp[:3, :3] @ [0.0, 0.0, 0.15], size_m=0.05)
+robot.mj.geom_size[robot.prop_geom_id] = prop.size_m / 2
+d.mocap_pos[robot.prop_mocap_id], d.mocap_quat[robot.prop_mocap_id] = prop.pos_m, prop.quat_wxyz
+mujoco.mj_kinematics(robot.mj, d)
+mujoco.mj_camlight(robot.mj, d)
+live.update_scene(d, camera=robot.spec.camera.name)
+r.place_prop(prop.size_m)
+with_prop = r.render(tcp, prop).astype(float)
+changed = (np.abs(without_prop - with_prop).max(axis=-1) > 30).sum()
+print(np.abs(live.render().astype(float) - with_prop).mean(), changed)
 """
 
 
 def test_demonstrations_see_the_gripper_as_the_wrist_camera_does():
     """At the standing robot's TCP, a demonstration frame is the simulator's wrist-camera frame: the same camera,
-    the gripper in view (the rest of the robot hidden is out of this view anyway). Run in a process of its own:
-    MuJoCo picks its GL backend at import."""
+    the gripper in view (the rest of the robot hidden is out of this view anyway), and with the prop in view the
+    same cube in the same place. Run in a process of its own: MuJoCo picks its GL backend at import."""
     import os
     import subprocess
     import sys
@@ -310,7 +323,11 @@ def test_demonstrations_see_the_gripper_as_the_wrist_camera_does():
     out = subprocess.run([sys.executable, "-c", RENDER_BOTH], capture_output=True, text=True, timeout=120,
                          env={**os.environ, "MUJOCO_GL": "egl"})
     assert out.returncode == 0, out.stderr
-    assert float(out.stdout.strip().splitlines()[-1]) < 1.0  # mean abs difference, 0-255 levels
+    gripper, prop = out.stdout.strip().splitlines()[-2:]
+    assert float(gripper) < 1.0  # mean abs difference, 0-255 levels
+    same, changed = (float(v) for v in prop.split())
+    assert same < 1.0
+    assert changed >= 4  # pixels > 30 levels apart without it (the 5 cm cube 15 cm ahead covers ~3x3 of 64x64)
 
 
 def test_training_resumes_from_its_checkpoint_in_chunks(dataset, tmp_path):

@@ -1,11 +1,7 @@
-"""The toss's object for the wrist camera (umi_sim.prop): its rules, the simulator moving it, the demonstrations
-drawing it as the simulator's camera does."""
+"""The toss's object for the wrist camera (umi_sim.prop): its rules and the simulator moving it (the
+demonstrations draw it as the simulator's camera does: tests/test_policy_train.py)."""
 
 from __future__ import annotations
-
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -89,42 +85,3 @@ def test_the_simulator_moves_its_prop_with_the_gripper(tmp_path):
         out = sim.close()
     assert "prop grasped" in out and "prop released" in out and "prop landed" in out, out[-3000:]
     assert out.index("prop grasped") < out.index("prop released") < out.index("prop landed")
-
-
-RENDER_BOTH = """
-import mujoco, numpy as np
-from umi_policy.sim_demos import DemoRenderer
-from umi_sim.prop import Prop
-r = DemoRenderer(64)
-robot = r.robot
-d = mujoco.MjData(robot.mj)
-d.qpos[:] = robot.home_qpos
-mujoco.mj_kinematics(robot.mj, d)
-tcp = np.eye(4)
-tcp[:3, :3] = d.site_xmat[robot.tcp_site_id].reshape(3, 3)
-tcp[:3, 3] = d.site_xpos[robot.tcp_site_id]
-prop = Prop(tcp[:3, 3] + tcp[:3, :3] @ [0.0, 0.0, 0.15], size_m=0.05)  # 15 cm ahead of the TCP
-robot.mj.geom_size[robot.prop_geom_id] = prop.size_m / 2
-d.mocap_pos[robot.prop_mocap_id], d.mocap_quat[robot.prop_mocap_id] = prop.pos_m, prop.quat_wxyz
-mujoco.mj_kinematics(robot.mj, d)  # as the simulator's camera poses its scene (umi_sim.camera)
-mujoco.mj_camlight(robot.mj, d)
-live = mujoco.Renderer(robot.mj, 64, 64)
-live.update_scene(d, camera=robot.spec.camera.name)
-r.place_prop(prop.size_m)
-with_prop = r.render(tcp, prop).astype(float)
-r.place_prop(None)
-changed = (np.abs(r.render(tcp).astype(float) - with_prop).max(axis=-1) > 30).sum()
-print(np.abs(live.render().astype(float) - with_prop).mean(), changed)
-"""
-
-
-def test_demonstrations_draw_the_prop_as_the_simulators_camera_does():
-    """The prop 15 cm ahead of the TCP: a demonstration frame equals the simulator's wrist-camera frame (the
-    same cube, the same place), and differs from the frame without it. A process of its own: MuJoCo picks its GL
-    backend at import."""
-    out = subprocess.run([sys.executable, "-c", RENDER_BOTH], capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "MUJOCO_GL": "egl"})
-    assert out.returncode == 0, out.stderr
-    same, changed = (float(v) for v in out.stdout.strip().splitlines()[-1].split())
-    assert same < 1.0  # mean abs difference, 0-255 levels
-    assert changed >= 4  # pixels > 30 levels apart without it (the 5 cm cube 15 cm ahead covers ~3x3 of 64x64)
