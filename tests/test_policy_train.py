@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from umi_policy.dataset import UmiDataset
-from umi_policy.pose_repr import pose_from_quat, pose_from_rotvec, relative
+from umi_policy.pose_repr import pose_from_quat, pose_from_rotvec
 from umi_policy.umi_ckpt import load_policy, read_checkpoint
 from umi_traj.replay_buffer import write_replay_buffer
 from umi_traj.rotations import quat_from_rotvec, quat_to_matrix
@@ -261,12 +261,18 @@ def test_simulated_demonstrations_are_a_umi_dataset_seen_from_the_wrist(tmp_path
     assert all(np.array_equal(par[k], data[k]) for k in data)
     n = int(np.floor(2.5 * UMI_FPS)) + 1
     assert list(ends) == [n, 2 * n] and data["camera0_rgb"].shape == (2 * n, 32, 32, 3)
-    # Each motion relative to its start, played from the standing robot's TCP (both episodes start there).
+    # Each motion played from the standing robot's TCP (both episodes start there) as the replay policy plays it:
+    # the generated displacements and rotations, in the task frame.
     ts = generate("pick", count=2, seed=0, duration_s=2.5)  # each grasps its object before 2.5 s
     g = ts.sample(0, np.arange(n) / UMI_FPS)
     played = pose_from_rotvec(data["robot0_eef_pos"][:n], data["robot0_eef_rot_axis_angle"][:n])
     generated = pose_from_quat(g.pos_m, g.quat_wxyz)
-    assert np.allclose(relative(played[0], played), relative(generated[0], generated), atol=1e-5)
+    assert made_by["placement"] == "task_frame"
+    assert np.allclose(played[:, :3, 3] - played[0, :3, 3], generated[:, :3, 3] - generated[0, :3, 3], atol=1e-5)
+    def turned(poses):  # each pose's rotation from the start's, in the task frame
+        return poses[:, :3, :3] @ poses[0, :3, :3].T
+
+    assert np.allclose(turned(played), turned(generated), atol=1e-5)
     assert np.allclose(data["robot0_eef_pos"][0], data["robot0_eef_pos"][n], atol=1e-9)
     assert np.allclose(data["robot0_demo_start_pose"][n:, :3], data["robot0_eef_pos"][n], atol=1e-6)
     # Each pick's object (the scene's prop) rests where its TCP grasps it, as wide as the gripper closes on it.

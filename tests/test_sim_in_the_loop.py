@@ -85,10 +85,26 @@ def test_a_recording_says_why_the_robot_counts_as_fallen(tmp_path, contacts, tru
     assert s["fell"] is (why is not None) and s["fell_why"] == why
 
 
+def _prop_of(kind: str) -> dict:
+    """The sim's prop where a demonstration of the replayed trajectory has its object (umi_policy.sim_demos)."""
+    from umi_policy.sim_demos import prop_place, standing_tcp_in_world
+    from umi_sim.model import RobotModel
+
+    ts = generate(kind, count=1, seed=0, duration_s=TRACK_S)
+    tr = ts[0]
+    place = prop_place(standing_tcp_in_world(RobotModel()), tr.time_s, tr.pos_m, tr.quat_wxyz, tr.gripper_width_m,
+                       ts.meta["trajectories"][0])
+    # The demonstrations start from the robot standing under the simulator's PD; in the loop it stands where the
+    # WBC's stand-up leaves it after the damping it sends until its first joint state: a few cm off (4.5 cm in
+    # one run: 3 ahead, 3 lower), so the grasp is looked for within 8 cm here rather than the default 4.
+    return {**place, "grasp_radius_m": 0.08}
+
+
 @pytest.mark.parametrize("kind", ["toss", "pick"])
 def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path, offline_eval, kind):
+    prop = _prop_of(kind)
     ep = run_episode(sim_compose, tmp_path / "rec", timeout_s=TRACK_S + 60.0, overrides=[
-        f"policy.generate.kind={kind}", f"policy.generate.duration_s={TRACK_S:g}"])
+        f"policy.generate.kind={kind}", f"policy.generate.duration_s={TRACK_S:g}", f"sim.prop={json.dumps(prop)}"])
     s = ep.summary
     assert s["tracking_started"] and s["policy_done"], s["events"]
     assert s["crashed"] == [], s["crashed"]
@@ -101,6 +117,13 @@ def test_replayed_trajectory_is_tracked_as_in_offline_eval(sim_compose, tmp_path
     print(json.dumps({"sim_in_the_loop": {k: s[k] for k in ("pos_err_cm", "orn_err_deg", "control_path_p99_ms",
                                                             "jitter_p99_ms")}, "offline": offline}))
     assert s["pos_err_cm"] <= 1.5 * offline["pos_err_cm"], (s["pos_err_cm"], offline["pos_err_cm"])
+    # The replay closes the gripper on the object where its demonstration has it, and lets go of it: thrown by
+    # the toss (the trajectory releases at 2-3 m/s and decelerates at once; the gripper is past the cube + 1 cm
+    # some 20-40 ms later: 1.09 m/s in one run), set down by the pick.
+    events = [e for e in s["events"] if " prop " in e]
+    assert [e.split(" prop ")[1].split(" ")[0] for e in events] == ["grasped", "released", "landed"], events
+    speed_mps = float(events[1].rsplit(", ", 1)[1].removesuffix(" m/s"))
+    assert (speed_mps > 0.6) if kind == "toss" else (speed_mps < 0.4), events
 
 
 def test_late_odometry_is_compensated_in_the_wbc(sim_compose, tmp_path, offline_eval):

@@ -11,9 +11,9 @@ Compose entry::
       params: {generate: {kind: toss, seed: 0, duration_s: 20}}
 
 Once ``ee/state`` has arrived and ``start_after_s`` has passed, the trajectory starts from the current TCP: its
-displacements and rotations, both in the task frame, are applied to the TCP's pose then (p(t) = p_tcp + traj_p(t)
-- traj_p(0), q(t) = traj_q(t) traj_q(0)^-1 q_tcp), so "up" in the trajectory stays up (a toss still goes up,
-whatever way the gripper points; no yaw is re-aimed); then every
+displacements and rotations, both in the task frame, are applied to the TCP's pose then (umi_traj.trajset.Anchor:
+p(t) = p_tcp + traj_p(t) - traj_p(0), q(t) = traj_q(t) traj_q(0)^-1 q_tcp), so "up" in the trajectory stays up
+(a toss still goes up, whatever way the gripper points; no yaw is re-aimed); then every
 1 / chunk_rate_hz it publishes an EETrajectory of the next ``horizon_s`` at ``waypoint_dt_s`` spacing, absolute
 times on this host's clock. After the trajectory's end it stops publishing (``done`` metric = 1); the WBC then
 holds and stands.
@@ -32,8 +32,7 @@ from umi_core.compose import ComposeError
 from umi_core.service import Service, ServiceConfig, Tick
 from umi_policy.announce import Announcement
 from umi_traj.generators import KINDS, generate
-from umi_traj.rotations import quat_conj, quat_mul
-from umi_traj.trajset import TrajectoryFormatError, TrajectorySet
+from umi_traj.trajset import Anchor, TrajectoryFormatError, TrajectorySet
 
 
 class GenerateSpec(BaseModel):
@@ -87,7 +86,7 @@ class ReplayPolicy(Service):
         self.pub = self.bus.publisher("ee/trajectory")
         self._first_ee_s: float | None = None
         self._t0_s: float | None = None  # wall time of the trajectory's t = 0
-        self._offset: tuple[np.ndarray, np.ndarray] | None = None  # (position, quaternion) of the rigid offset
+        self._anchor: Anchor | None = None  # how the trajectory is played from the TCP where it started
         self.generation = 0
         self.done = False
         # Announced like a learned policy server, so a robot can follow it by name and notice when it goes.
@@ -99,8 +98,7 @@ class ReplayPolicy(Service):
         p, o = ee.tcp_in_task.position_m, ee.tcp_in_task.orientation
         tcp_p, tcp_q = np.array([p.x, p.y, p.z]), np.array([o.w, o.x, o.y, o.z])
         s0 = self.ts.sample(self.cfg.index, 0.0)
-        # q(t) = traj_q(t) * r with r = traj_q(0)^-1 * q_tcp; p(t) = traj_p(t) + (p_tcp - traj_p(0)).
-        self._offset = (tcp_p - s0.pos_m, quat_mul(quat_conj(s0.quat_wxyz), tcp_q))
+        self._anchor = Anchor.at(tcp_p, tcp_q, s0.pos_m, s0.quat_wxyz)
 
     def step(self, tick: Tick) -> None:
         cfg = self.cfg
@@ -128,9 +126,7 @@ class ReplayPolicy(Service):
         rel = t_rel + np.arange(0.0, cfg.horizon_s + 1e-9, cfg.waypoint_dt_s)
         rel = rel[rel <= self.duration_s + cfg.waypoint_dt_s]
         s = self.ts.sample(cfg.index, rel)
-        off_p, off_q = self._offset
-        pos = s.pos_m + off_p
-        quat = quat_mul(s.quat_wxyz, np.broadcast_to(off_q, s.quat_wxyz.shape))
+        pos, quat = self._anchor.apply(s.pos_m, s.quat_wxyz)
         self.generation += 1
         msg = msgs.EETrajectory(policy_id=cfg.policy_id, generation=self.generation)
         t0_ns = int(self._t0_s * 1e9)

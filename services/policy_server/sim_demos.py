@@ -13,10 +13,13 @@ placement is in the dataset's attrs (``umi_on_legs.props``). It is written with 
 lays a dataset out: TCP pose (position, rotation vector) in the task frame, gripper width, start and end poses,
 JPEG-XL frames.
 
-Placement: each motion is played relative to its start from the TCP pose of the robot standing on the
-simulator's floor (standing_tcp_in_world), as the replay policy plays it in the loop relative to the current
-TCP, and recorded in the world frame, which is the task frame of sim-in-the-loop (sim odometry): a policy
-trained on them starts from the view the robot has when it starts tracking.
+Placement: each motion is played from the TCP pose of the robot standing on the simulator's floor
+(standing_tcp_in_world) as the replay policy plays it in the loop from the current TCP (its displacements and
+rotations in the task frame: umi_traj.trajset.Anchor; a dataset whose attrs lack umi_on_legs.placement =
+"task_frame", rendered before 2026-12-24, played it in the TCP's frame, which turned every motion by the
+difference between its start orientation and the standing TCP's), and recorded in the world frame, which is
+the task frame of sim-in-the-loop (sim odometry): a policy trained on them starts from the view the robot has
+when it starts tracking.
 """
 
 from __future__ import annotations
@@ -28,13 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-from umi_policy.pose_repr import pose_from_quat, relative
+from umi_policy.pose_repr import pose_from_quat
 from umi_sim.model import RobotModel  # first: umi_sim chooses headless EGL before MuJoCo is imported
 from umi_sim.prop import PROP_BODY, Prop
 from umi_traj.generators import generate
 from umi_traj.replay_buffer import UMI_FPS, ReplayBufferWriter, encode_frames
 from umi_traj.rotations import quat_from_matrix, quat_to_rotvec
-from umi_traj.trajset import resample
+from umi_traj.trajset import Anchor, resample
 
 HIDDEN_GROUP = 5  # a geom group the default visual options do not draw
 STAND_S = 2.0  # simulated standing before the standing TCP pose is read (the base settles in ~1 s)
@@ -140,12 +143,13 @@ def _start_worker(image_px: int) -> None:
 
 
 def _in_world(stand_tcp: np.ndarray, time_s, pos_m, quat_wxyz, width_m, t: np.ndarray):
-    """The motion at times ``t``, relative to its start and played from the standing robot's TCP (4x4 world
-    poses), with its gripper widths: as the replay policy plays it in the loop (relative to the current TCP), so
-    the demonstrations begin with the view the robot has there."""
+    """The motion at times ``t`` played from the standing robot's TCP (4x4 world poses), with its gripper widths:
+    as the replay policy plays it in the loop from the current TCP (umi_traj.trajset.Anchor: its displacements
+    and rotations in the task frame), so the demonstrations begin with the view the robot has there and move as
+    the generated motion does."""
     s = resample(time_s, pos_m, quat_wxyz, width_m, t)
-    start = pose_from_quat(pos_m[0], quat_wxyz[0])
-    return stand_tcp @ relative(start, pose_from_quat(s.pos_m, s.quat_wxyz)), s.gripper_width_m
+    anchor = Anchor.at(stand_tcp[:3, 3], quat_from_matrix(stand_tcp[:3, :3]), pos_m[0], quat_wxyz[0])
+    return pose_from_quat(*anchor.apply(s.pos_m, s.quat_wxyz)), s.gripper_width_m
 
 
 def prop_place(stand_tcp: np.ndarray, time_s, pos_m, quat_wxyz, width_m, info: dict) -> dict | None:
@@ -218,7 +222,7 @@ def generate_demos(kind: str, count: int, out: str | Path, *, seed: int = 0, ima
     # Which trajectories were demonstrated: their generator's version decides what a policy trained on them saw.
     made_by = {"umi_on_legs": {"trajectories": ts.meta["source"], "generator": {
         k: ts.meta["generator"][k] for k in ("name", "version")}, "image_px": image_px, "fps": fps,
-        "props": places}}
+        "placement": "task_frame", "props": places}}
     with ReplayBufferWriter(out, attrs=made_by) as writer, _rendered(jobs, image_px, workers) as episodes:
         for done, ep in enumerate(episodes, 1):
             writer.append(ep)

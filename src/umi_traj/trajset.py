@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from umi_traj.rotations import make_sign_continuous, quat_normalize, quat_slerp
+from umi_traj.rotations import make_sign_continuous, quat_conj, quat_mul, quat_normalize, quat_slerp
 
 if TYPE_CHECKING:
     from umi_traj.packed import PackedTrajectories
@@ -386,6 +386,27 @@ def resample(time_s: np.ndarray, pos_m: np.ndarray, quat_wxyz: np.ndarray, gripp
     alpha = np.where(dt > 0.0, (t - time_s[i]) / np.where(dt > 0.0, dt, 1.0), 0.0)
     return _blend(np.asarray(pos_m), np.asarray(quat_wxyz), np.asarray(gripper_width_m), i, j,
                   np.clip(alpha, 0.0, 1.0))
+
+
+class Anchor(NamedTuple):
+    """A trajectory played from a TCP pose, as the replay policy plays it in the loop and the simulated
+    demonstrations are rendered: its displacements and its rotations, both in the task frame, applied to that
+    pose (p(t) = p_tcp + traj_p(t) - traj_p(0), q(t) = traj_q(t) traj_q(0)^-1 q_tcp), so "up" in the trajectory
+    stays up (a toss still goes up, whatever way the gripper points; no yaw is re-aimed)."""
+
+    offset_m: np.ndarray
+    rotation_wxyz: np.ndarray
+
+    @classmethod
+    def at(cls, tcp_pos_m, tcp_quat_wxyz, start_pos_m, start_quat_wxyz) -> Anchor:
+        """The anchor that plays a trajectory starting at (start_pos_m, start_quat_wxyz) from the TCP's pose."""
+        start_q = np.asarray(start_quat_wxyz, dtype=float)
+        return cls(np.asarray(tcp_pos_m, dtype=float) - start_pos_m,
+                   quat_mul(quat_conj(start_q), np.asarray(tcp_quat_wxyz, dtype=float)))
+
+    def apply(self, pos_m: np.ndarray, quat_wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The trajectory's poses (..., 3) and (..., 4) as played from the anchor's TCP pose."""
+        return pos_m + self.offset_m, quat_mul(quat_wxyz, np.broadcast_to(self.rotation_wxyz, np.shape(quat_wxyz)))
 
 
 def _short(a: np.ndarray, n: int = 6) -> str:
