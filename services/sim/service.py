@@ -158,6 +158,15 @@ class SimRobot:
             self.timeouts += 1
             self._sim.event(f"{self.id}: no joint command for {self._sim.cfg.command_timeout_s:g} s: damping")
 
+    def move_prop(self, s: RobotState) -> None:
+        """The prop after this state (umi_sim.prop: the TCP and the gripper width decide); its changes are events."""
+        if self.prop is None:
+            return
+        ev = self.prop.update(s.sim_time_s, s.tcp_pos_m, s.tcp_quat_wxyz, self.gripper_width_m)
+        if ev is not None:
+            self._sim.event(f"{self.id}: prop {ev.name} at {ev.t_s:.2f} s"
+                            + (f", {ev.speed_mps:.2f} m/s" if ev.name == "released" else ""))
+
     def publish(self, s: RobotState, stamp_ns: int, step: int, rtf: float) -> None:
         js = self._js
         js.position_rad[:] = s.q_rad
@@ -170,11 +179,6 @@ class SimRobot:
         js.foot_force_n[:] = s.foot_force_n
         js.gripper_width_m = self.gripper_width_m
         self.state_pub.publish(js, stamp_ns=stamp_ns)
-        if self.prop is not None:
-            ev = self.prop.update(s.sim_time_s, s.tcp_pos_m, s.tcp_quat_wxyz, self.gripper_width_m)
-            if ev is not None:
-                self._sim.event(f"{self.id}: prop {ev.name} at {ev.t_s:.2f} s"
-                                + (f", {ev.speed_mps:.2f} m/s" if ev.name == "released" else ""))
 
         t = self._truth
         t.sim_time_s = s.sim_time_s
@@ -284,7 +288,9 @@ class SimService(Service):
     def _publish_all(self) -> None:
         stamp = self._stamp_ns()
         for r in self.robots:
-            r.publish(self.backend.state(r.index), stamp, self.step_index, self._rtf)
+            s = self.backend.state(r.index)
+            r.publish(s, stamp, self.step_index, self._rtf)
+            r.move_prop(s)
 
     def step(self, tick: Tick) -> None:
         """Real-time mode: catch the simulation up with the wall clock (times the real-time factor)."""
