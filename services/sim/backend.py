@@ -18,8 +18,6 @@ from umi_core import msgs
 from umi_sim.model import FOOT_CONTACT_THRESHOLD_N, FREE_QPOS, FREE_QVEL, RobotModel
 from umi_sim.pd import PdTargets, pd_torque
 
-GRAVITY_MPS2 = 9.81
-
 
 @dataclass
 class RobotState:

@@ -94,7 +94,7 @@ class RobotModel:
         self.foot_geom_ids = np.array([m.geom(g).id for g in self.spec.foot_geoms])
         self.floor_geom_id = m.geom("floor").id if scene else -1
         # The scene's prop (umi_sim.prop): a mocap body with one geom; -1 where the scene has none.
-        prop = m.body(PROP_BODY) if scene and PROP_BODY in {m.body(i).name for i in range(m.nbody)} else None
+        prop = m.body(PROP_BODY) if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, PROP_BODY) >= 0 else None
         self.prop_mocap_id = int(prop.mocapid[0]) if prop is not None else -1
         self.prop_geom_id = int(prop.geomadr[0]) if prop is not None else -1
 

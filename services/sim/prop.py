@@ -22,10 +22,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from umi_traj.rotations import quat_from_matrix, quat_to_matrix
+from umi_traj.rotations import quat_from_matrix, quat_to_matrix, se3_np
 
 PROP_BODY = "prop"  # the scene's mocap body (and its one geom) that this moves
-GRAVITY_MPS2 = 9.81
+GRAVITY_MPS2 = 9.81  # MuJoCo's default, which the scenes keep (no <option gravity>)
 
 
 class PropEvent(NamedTuple):
@@ -89,9 +89,7 @@ class Prop:
 
 
 def _pose(pos_m, quat_wxyz) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3], t[:3, 3] = quat_to_matrix(np.asarray(quat_wxyz, dtype=float)), pos_m
-    return t
+    return se3_np(quat_to_matrix(np.asarray(quat_wxyz, dtype=float)), pos_m)
 
 
 def _fall_s(height_m: float, vz_mps: float) -> float:
