@@ -1,10 +1,11 @@
-"""The committed controller (services/wbc/controllers/default) evaluated on this CPU agrees with its GPU evaluation.
+"""The committed controller (services/wbc/controllers/default) evaluated on this CPU agrees with its 500-episode eval.
 
-The GPU numbers are docs/results/wbc/eval_toss.json, a copy of the eval JSON of the run that produced the
-controller (500 held-out tosses of the toss generator's version then, MuJoCo Warp on CUDA). A few CPU episodes
-of the same evaluation (the first trajectories of the same held-out set, MuJoCo Warp on the CPU) must land
-within the GPU run's episode-to-episode spread: a broken export, a layout drift or a CPU/GPU physics
-difference would move them out of it.
+That evaluation is docs/results/wbc/eval_toss.json: 500 held-out tosses of the toss generator's version then
+(its JSON says which), on MuJoCo Warp on CUDA for the controllers up to the one trained on version 2, on the
+CPU for the one trained on version 3 (its GPU job's evaluation did not fit the session's device time;
+docs/wbc.md, "Trained on version 3"). A few CPU episodes of the same evaluation (the first trajectories of the
+same held-out set) must land within that evaluation's episode-to-episode spread: a broken export or a layout
+drift would move them out of it (and a CPU/GPU physics difference, where the evaluation ran on the GPU).
 """
 
 from __future__ import annotations
@@ -20,26 +21,26 @@ from umi_wbc.controller import DEFAULT_CONTROLLER_DIR
 from umi_wbc.train.eval import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
-GPU_EVAL = ROOT / "docs" / "results" / "wbc" / "eval_toss.json"  # the default controller's GPU eval (500 episodes)
+EVAL_500 = ROOT / "docs" / "results" / "wbc" / "eval_toss.json"  # the default controller's eval (500 episodes)
 EPISODES = 4
 
 
-def test_cpu_eval_of_the_default_controller_agrees_with_its_gpu_eval(tmp_path):
-    gpu = json.loads(GPU_EVAL.read_text())
+def test_cpu_eval_of_the_default_controller_agrees_with_its_500_episode_eval(tmp_path):
+    ref = json.loads(EVAL_500.read_text())
     meta = json.loads((DEFAULT_CONTROLLER_DIR / "controller.json").read_text())
-    assert meta["env_steps"] == gpu["train"]["env_steps"], "the eval JSON is not the default controller's"
-    # The held-out set is toss seed 1, made by the generator version the GPU eval used (its JSON says which;
+    assert meta["env_steps"] == ref["train"]["env_steps"], "the eval JSON is not the default controller's"
+    # The held-out set is toss seed 1, made by the generator version that evaluation used (its JSON says which;
     # the one committed before it said was on version 2: docs/wbc.md, "Trained on version 2"); trajectory k of a
     # set does not depend on how many are generated.
-    version = (gpu.get("trajectories_generator") or {}).get("version", 2)
+    version = (ref.get("trajectories_generator") or {}).get("version", 2)
     generate("toss", count=EPISODES, seed=1, version=version).save(tmp_path / "toss_eval.npz")
     cpu = evaluate(DEFAULT_CONTROLLER_DIR, tmp_path / "toss_eval.npz", episodes=EPISODES, device="cpu",
-                   episode_s=gpu["episode_s"])
-    print(json.dumps({"cpu": cpu, "gpu": {k: gpu[k] for k in ("pos_err_cm", "orn_err_deg", "survival_pct")}}))
+                   episode_s=ref["episode_s"])
+    print(json.dumps({"cpu": cpu, "eval_500": {k: ref[k] for k in ("pos_err_cm", "orn_err_deg", "survival_pct")}}))
     for key, floor in (("pos_err_cm", 0.5), ("orn_err_deg", 1.0)):
         # 3 standard errors of a mean of EPISODES episodes, plus a floor for the spread of so few.
-        tolerance = 3.0 * gpu[f"{key}_episode_std"] / math.sqrt(EPISODES) + floor
-        assert abs(cpu[key] - gpu[key]) <= tolerance, (key, cpu[key], gpu[key], tolerance)
+        tolerance = 3.0 * ref[f"{key}_episode_std"] / math.sqrt(EPISODES) + floor
+        assert abs(cpu[key] - ref[key]) <= tolerance, (key, cpu[key], ref[key], tolerance)
     # The breakdown adds up: the bands cover every counted step after the first (a speed needs two), so their
     # step-weighted error times those steps plus each episode's first step (the start pose's TCP is tens of cm
     # from the trajectory's first target: under a metre) is the whole error; a mean offset is never longer than
@@ -47,8 +48,8 @@ def test_cpu_eval_of_the_default_controller_agrees_with_its_gpu_eval(tmp_path):
     bands = cpu["pos_err_cm_by_target_speed"]
     assert sum(b["steps_pct"] for b in bands.values()) == pytest.approx(100.0)
     weighted = sum(b["steps_pct"] * b["pos_err_cm"] for b in bands.values() if b["pos_err_cm"] is not None) / 100.0
-    assert cpu["survival_pct"] == 100.0  # every episode counts all its steps (the GPU's 500 survived >= 99 %)
-    steps = round(gpu["episode_s"] / meta["policy_dt_s"])
+    assert cpu["survival_pct"] == 100.0  # every episode counts all its steps (of the 500: 97.6 % and up)
+    steps = round(ref["episode_s"] / meta["policy_dt_s"])
     first_step_err_cm = cpu["pos_err_cm"] * steps - weighted * (steps - 1)
     assert 0.0 <= first_step_err_cm <= 100.0, first_step_err_cm
     assert math.hypot(*cpu["pos_bias_cm"]) <= cpu["pos_err_cm"]

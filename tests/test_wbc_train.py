@@ -159,7 +159,7 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     train(toss_file, tmp_path / "run", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
           entropy_coef=0.0, init_std=0.3, curriculum=curriculum_from_text("2:100,0.5:1,0.002:0.09", "8:100"),
           reward_overrides=("root_height=-0.5", "pose_reaching.coarse_frac=0.5"),
-          control_latency_range_s=(0.01, 0.03))
+          control_latency_range_s=(0.01, 0.03), episode_s=3.0)
     ppo = json.loads((tmp_path / "run" / "config.json").read_text())["ppo"]
     assert ppo["algorithm"]["entropy_coef"] == 0.0
     assert ppo["actor"]["distribution_cfg"]["init_std"] == 0.3
@@ -173,6 +173,7 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     assert config["ppo"]["algorithm"]["entropy_coef"] == 0.0
     assert config["ppo"]["actor"]["distribution_cfg"]["init_std"] == 0.3
     assert config["env"]["randomisation"]["control_latency_range_s"] == [0.01, 0.03]
+    assert config["env"]["episode_s"] == 3.0  # the training episode's length (EnvConfig's: 7 s)
     cur = config["env"]["curriculum"]
     assert cur["pos_sigmas_m2"] == [2.0, 0.5, 0.002] and cur["pos_thresholds_m"] == [100.0, 1.0, 0.09]
     assert cur["orn_sigmas_rad"] == [8.0] and cur["orn_thresholds_rad"] == [100.0]
@@ -561,3 +562,49 @@ def test_a_run_trained_in_chunks_writes_one_tensorboard_events_file(toss_file, t
     written.Reload()  # and the one writer went on through every chunk, to the end
     assert [e.step for e in written.Scalars(written.Tags()["scalars"][0])] == [0, 1, 2]
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 3
+
+
+def test_training_time_to_a_checkpoint_sums_each_processs_clock_from_the_metrics(tmp_path):
+    from umi_wbc.train.train import metrics_wall_s
+
+    # Iterations 0-1, then resumed from model_1 (the killed process's later rows dropped, as train() drops them):
+    # the resumed process's clock starts again.
+    rows = [(0, 10.0), (1, 20.0), (2, 5.0), (3, 15.0), (4, 25.0)]
+    path = tmp_path / "metrics.jsonl"
+    path.write_text("".join(json.dumps({"it": it, "wall_s": s}) + "\n" for it, s in rows))
+    assert metrics_wall_s(path, 1) == pytest.approx(20.0)
+    assert metrics_wall_s(path, 3) == pytest.approx(20.0 + 15.0)
+    assert metrics_wall_s(path, 4) == pytest.approx(20.0 + 25.0)
+    assert metrics_wall_s(path, 5) is None and metrics_wall_s(tmp_path / "none.jsonl", 1) is None
+
+
+def test_a_runs_checkpoint_exports_from_the_cli_with_its_training_and_the_eval_records_it(toss_file, tmp_path):
+    from helpers import umi_cli
+
+    from umi_wbc.train.train import train
+
+    run = tmp_path / "run"
+    first = train(toss_file, run, iterations=1, num_envs=2, device="cpu", num_steps_per_env=4)
+    second = train(toss_file, run, iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
+                   resume=run / "model_0.pt")
+    # The run's set is elsewhere on this machine (as a GPU run's /tmp path is): refused, then given.
+    moved = tmp_path / "moved.npz"
+    toss_file.rename(moved)
+    try:
+        refused = umi_cli("wbc", "export", str(run), "-o", str(tmp_path / "ctrl"), timeout_s=120)
+        assert refused.returncode != 0 and "--trajectories" in refused.stderr + refused.stdout
+        out = umi_cli("wbc", "export", str(run), "-t", str(moved), "-o", str(tmp_path / "ctrl"), timeout_s=300)
+    finally:
+        moved.rename(toss_file)
+    assert out.returncode == 0, out.stderr
+    meta = json.loads((tmp_path / "ctrl" / "controller.json").read_text())
+    assert meta["iterations"] == 2 and meta["checkpoint"].endswith("model_1.pt")  # the last one by default
+    assert meta["env_steps"] == 2 * 4 * 2 and meta["trajectories"] == str(toss_file)  # the run's own set
+    assert meta["train_wall_s"] == pytest.approx(first["wall_s"] + second["wall_s"], rel=0.2, abs=0.5)
+    ev = umi_cli("wbc", "eval", "-c", str(tmp_path / "ctrl"), "-t", str(toss_file), "--episodes", "2",
+                 "--seconds", "0.2", "--json", timeout_s=300)
+    assert ev.returncode == 0, ev.stderr
+    r = json.loads(ev.stdout.strip().splitlines()[-1])
+    assert r["train"] == {k: meta[k] for k in ("variant", "iterations", "env_steps", "train_wall_s", "trajectories",
+                                               "checkpoint")}
+    assert umi_cli("wbc", "export", str(tmp_path / "nowhere"), timeout_s=60).returncode != 0

@@ -161,6 +161,7 @@ def train_and_eval(
         init_std=ARGS.init_std,
         pose_latency_range_s=ARGS.pose_latency_range_s,
         control_latency_range_s=ARGS.control_latency_range_s,
+        episode_s=ARGS.train_episode_s,
         step_graphs=ARGS.step_graphs,
         curriculum=ARGS.curriculum,
         reward_overrides=tuple(ARGS.reward),
@@ -197,7 +198,7 @@ def main(args) -> None:
     results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
     results["knobs"] = {"envs": args.envs, "entropy_coef": args.entropy_coef, "init_std": args.init_std,
                         "pose_latency_ms": args.pose_latency_ms, "control_latency_ms": args.control_latency_ms,
-                        "step_graphs": args.step_graphs,
+                        "train_episode_s": args.train_episode_s, "step_graphs": args.step_graphs,
                         "pos_curriculum": args.pos_curriculum, "orn_curriculum": args.orn_curriculum,
                         "reward": args.reward}
     pack_run(run, args.name)
@@ -337,7 +338,9 @@ if __name__ == "__main__":
         q.add_argument("--envs", type=int, default=4096)
         q.add_argument("--device", default="cuda:0")
         q.add_argument("--episodes", type=int, default=500)
-        q.add_argument("--episode-s", type=float, default=17.0)
+        q.add_argument("--episode-s", type=float, default=17.0, help="the evaluation's episode length")
+        q.add_argument("--train-episode-s", type=float,
+                       help="a training episode's length (default: the env's 7 s, or a resumed run's)")
         q.add_argument("--traj-count", type=int, default=1000)
         q.add_argument("--entropy-coef", type=float,
                        help=f"PPO entropy bonus (default: the facts' {FACTS_ENTROPY_COEF})")

@@ -53,6 +53,9 @@ def _segments(trajectories: TrajectorySet, device) -> tuple[list[str], torch.Ten
     return labels, torch.tensor([[t for _, t in order] for order in orders], device=device)
 
 
+TRAIN_PROVENANCE = ("variant", "iterations", "env_steps", "train_wall_s", "trajectories", "resumed_from", "checkpoint")
+
+
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
              seed: int = 1, episode_s: float = 17.0, randomise: bool = True, progress=None,
              action_noise_std: float = 0.0) -> dict:
@@ -188,4 +191,6 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         # only with one on the same version of a generator (tests/test_wbc_default_controller.py).
         "trajectories_generator": {k: generator.get(k) for k in ("name", "version")} if generator else None,
         "nan_resets": env.nan_resets,
+        # What the controller records of its training (wbc_job replaces it with the whole training result).
+        "train": {k: ctrl.metadata[k] for k in TRAIN_PROVENANCE if k in ctrl.metadata},
     }

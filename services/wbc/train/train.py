@@ -205,6 +205,7 @@ class _Knobs:
     curriculum: Curriculum | None = None
     rewards: dict[str, RewardTerm] | None = None  # the table --reward overrides apply to (None: the facts')
     control_latency_range_s: tuple[float, float] | None = None
+    episode_s: float | None = None
 
     def fill_from_recorded(self, resume: Path) -> None:
         """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
@@ -221,6 +222,8 @@ class _Knobs:
             recorded = cfg["env"]["randomisation"].get(name)
             if getattr(self, name) is None and recorded is not None:
                 setattr(self, name, tuple(recorded))
+        if self.episode_s is None:
+            self.episode_s = cfg["env"]["episode_s"]
         if self.curriculum is None:
             self.curriculum = Curriculum(**_tuples(cfg["env"]["curriculum"]))
         if self.rewards is None:
@@ -251,7 +254,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
           progress=None, entropy_coef: float | None = None, init_std: float | None = None,
           pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False,
           curriculum: Curriculum | None = None, reward_overrides: tuple[str, ...] = (),
-          control_latency_range_s: tuple[float, float] | None = None) -> dict:
+          control_latency_range_s: tuple[float, float] | None = None, episode_s: float | None = None) -> dict:
     """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
@@ -260,6 +263,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     records what ran).
     pose_latency_range_s: each episode's pose latency drawn from this range (None: the facts' fixed 10 ms).
     control_latency_range_s: each episode's control latency drawn from this range (None: the facts' fixed 20 ms).
+    episode_s: a training episode's length (None: EnvConfig's 7 s, or a resumed run's; the evaluation's is 17).
     step_graphs: the env's torch phases as CUDA graphs (WbcEnv.capture_step_graphs; CUDA only).
     curriculum: the sigma levels (None: the facts', or a resumed run's; a resumed run at a level past the end of
     shorter ones goes on at their last).
@@ -270,13 +274,14 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     local_envs = dist.envs_per_rank(num_envs, rank)
     out_dir = Path(out_dir)
     knobs = _Knobs(entropy_coef, init_std, pose_latency_range_s, curriculum,
-                   control_latency_range_s=control_latency_range_s)
+                   control_latency_range_s=control_latency_range_s, episode_s=episode_s)
     if resume is not None:
         knobs.fill_from_recorded(Path(resume))
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
                    pose_latency_range_s=knobs.pose_latency_range_s, curriculum=knobs.curriculum,
                    rewards=rewards_with(reward_overrides, knobs.rewards),
-                   control_latency_range_s=knobs.control_latency_range_s)
+                   control_latency_range_s=knobs.control_latency_range_s,
+                   **({} if knobs.episode_s is None else {"episode_s": knobs.episode_s}))
     if step_graphs:
         env.capture_step_graphs()
     ppo_knobs = {k: v for k, v in (("entropy_coef", knobs.entropy_coef), ("init_std", knobs.init_std)) if v is not None}
@@ -342,16 +347,37 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     return result
 
 
-def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path, device: str = "cpu") -> Path:
-    """Export an intermediate checkpoint of a run (e.g. model_299.pt) as a controller, with the run's config."""
+def metrics_wall_s(metrics: Path, last_it: int) -> float | None:
+    """Training time to the end of iteration ``last_it`` from a run's metrics.jsonl: each process's rows count
+    their time from its own start (a resumed chunk's clock starts again), so the time is the sum of each
+    process's last row at or before ``last_it``; None where the file does not reach that iteration."""
+    if not metrics.exists():
+        return None
+    total, run_s, prev_s, reached = 0.0, 0.0, -1.0, False
+    for line in metrics.read_text().splitlines():
+        row = json.loads(line)
+        if row["wall_s"] < prev_s:  # a new process's rows
+            total, run_s = total + run_s, 0.0
+        prev_s = row["wall_s"]
+        if row["it"] <= last_it:
+            run_s, reached = row["wall_s"], reached or row["it"] == last_it
+    return total + run_s if reached else None
+
+
+def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path, device: str = "cpu",
+                      trajectories: str | Path | None = None) -> Path:
+    """Export a checkpoint of a run (an intermediate one, or a run's last that a killed job did not export) as a
+    controller, with the run's config; ``trajectories``: a copy of the run's set where the config's path (on
+    the training machine) is not here (only the env's layout is taken from it, not the motions)."""
     from rsl_rl.runners import OnPolicyRunner
 
     run_dir = Path(run_dir)
     config = json.loads((run_dir / "config.json").read_text())
-    env = make_env(config["trajectories"], config["variant"], 2, device, config["seed"])
+    env = make_env(trajectories or config["trajectories"], config["variant"], 2, device, config["seed"])
     runner = OnPolicyRunner(env, config["ppo"], log_dir=None, device=device)
-    runner.load(str(checkpoint))
+    runner.load(str(checkpoint), map_location=device)  # a GPU run's checkpoint exports on a CPU machine too
     done = int(Path(checkpoint).stem.split("_")[-1]) + 1
     return export_controller(runner, env, Path(out_dir), variant=config["variant"], iterations=done,
                              trajectories=config["trajectories"], checkpoint=str(checkpoint),
-                             env_steps=done * config["ppo"]["num_steps_per_env"] * config["num_envs"])
+                             env_steps=done * config["ppo"]["num_steps_per_env"] * config["num_envs"],
+                             train_wall_s=metrics_wall_s(run_dir / "metrics.jsonl", done - 1))

@@ -49,6 +49,9 @@ def train(
     control_latency_ms: Annotated[str | None, typer.Option(help="LO,HI: each episode's control latency drawn "
                                                                 "from this range, ms (default: the facts' fixed "
                                                                 "20)")] = None,
+    episode_s: Annotated[float | None, typer.Option(min=0.1, help="a training episode's length, s (default: 7, "
+                                                                 "or a resumed run's; the evaluation's is 17)")]
+    = None,
     pos_curriculum: Annotated[str | None, typer.Option(help="SIGMA:BELOW,...: the position sigma levels (m^2), "
                                                             "each entered when the error EMA (m) is below BELOW "
                                                             "(default: the facts')")] = None,
@@ -112,7 +115,7 @@ def train(
                                progress=progress, entropy_coef=entropy_coef, init_std=init_std,
                                pose_latency_range_s=pose_latency_range_s, step_graphs=step_graphs,
                                curriculum=curriculum, reward_overrides=tuple(reward or ()),
-                               control_latency_range_s=control_latency_range_s)
+                               control_latency_range_s=control_latency_range_s, episode_s=episode_s)
     except TrajectoryFormatError as exc:
         fail(str(exc))
     if not rank.main:
@@ -122,6 +125,38 @@ def train(
     else:
         console.print(f"trained {result['iterations']} iterations in {result['wall_s']:.0f} s "
                       f"({result['env_steps_per_s']:.0f} env steps/s); controller in {result['out_dir']}")
+
+
+@wbc_app.command()
+def export(
+    run: Annotated[Path, typer.Argument(help="run directory (umi wbc train --out): its config.json and metrics")],
+    checkpoint: Annotated[Path | None, typer.Option("--checkpoint", "-c", help="one of its model_<it>.pt "
+                                                    "(default: the last)")] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="controller directory to write")] = Path("controller"),
+    trajectories: Annotated[Path | None, typer.Option("--trajectories", "-t", help="a trajectory set, where the "
+                                                      "run's own (its config's path) is not on this machine")]
+    = None,
+) -> None:
+    """Export a run's checkpoint as a controller (TorchScript + ONNX + metadata), e.g. a GPU run's on a CPU."""
+    if not (run / "config.json").is_file():
+        fail(f"{run} holds no config.json: give a run directory that umi wbc train wrote")
+    if checkpoint is None:
+        found = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
+        if not found:
+            fail(f"{run} holds no model_<it>.pt checkpoint: train first, or give --checkpoint")
+        checkpoint = found[-1]
+    if not checkpoint.is_file():
+        fail(f"{checkpoint}: no such checkpoint")
+    run_set = Path(json.loads((run / "config.json").read_text())["trajectories"])
+    if trajectories is None and not run_set.is_file():
+        fail(f"the run's trajectories {run_set} are not on this machine: give a copy (or a set of the same kind) "
+             "with --trajectories")
+    from umi_wbc.train.train import export_checkpoint
+
+    path = export_checkpoint(run, checkpoint, out, trajectories=trajectories)
+    meta = json.loads((path / "controller.json").read_text())
+    wall = "" if meta["train_wall_s"] is None else f", trained {meta['train_wall_s']:.0f} s"
+    console.print(f"wrote {path}: {meta['iterations']} iterations, {meta['env_steps']} env steps{wall}")
 
 
 @wbc_app.command("eval")
