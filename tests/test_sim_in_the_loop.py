@@ -94,10 +94,9 @@ def _prop_of(kind: str) -> dict:
     tr = ts[0]
     place = prop_place(standing_tcp_in_world(RobotModel()), tr.time_s, tr.pos_m, tr.quat_wxyz, tr.gripper_width_m,
                        ts.meta["trajectories"][0])
-    # The demonstrations start from the robot standing under the simulator's PD; in the loop it stands where the
-    # WBC's stand-up leaves it after the damping it sends until its first joint state: a few cm off (4.5 cm in
-    # one run: 3 ahead, 3 lower), so the grasp is looked for within 8 cm here rather than the default 4.
-    return {**place, "grasp_radius_m": 0.08}
+    # The demonstrations' robot stands as the simulator's starts, settled (Backend.settle), so the loop's TCP
+    # grasps it within the prop's default 4 cm (before the settling, the loop's stood 4.5 cm off: 8 cm here).
+    return place
 
 
 @pytest.mark.parametrize("kind", ["toss", "pick"])

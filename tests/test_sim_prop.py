@@ -60,9 +60,9 @@ def test_a_prop_needs_a_finite_place():
 
 
 def test_the_simulator_moves_its_prop_with_the_gripper(tmp_path):
-    """params.prop at the standing TCP: closing the gripper there grasps it, opening drops it to the floor;
-    each is an event of the simulator's."""
-    from umi_policy.sim_demos import STAND_S, standing_tcp_in_world
+    """params.prop at the standing TCP: closing the gripper there grasps it at once (the simulator's robot starts
+    settled, where the demonstrations' stands), opening drops it to the floor; each is an event of the simulator's."""
+    from umi_policy.sim_demos import standing_tcp_in_world
     from umi_sim.model import RobotModel
 
     tcp = standing_tcp_in_world(RobotModel())[:3, 3]
@@ -70,8 +70,7 @@ def test_the_simulator_moves_its_prop_with_the_gripper(tmp_path):
     sim = Sim(tmp_path, "{backend: mujoco, lockstep: true, camera_rate_hz: 0, "
                         f"prop: {{position_m: [{x}, {y}, {z}], size_m: 0.03}}}}")
     try:
-        sim.wait_ready()
-        sim.step(round(STAND_S / 0.005))
+        sim.wait_ready()  # standing settled from t = 0 (settle_s), where the demonstrations' robot stands
         cmd = msgs.JointCommand(mode=msgs.JointCommand.MODE_POSITION, joint_order_crc32=SPEC.joint_order_crc32)
         cmd.position_rad.extend(SPEC.array("default_joint_pos_rad").tolist())
         pub = sim.bus.publisher("joints/command")

@@ -160,8 +160,9 @@ def test_perturbations_act_and_bad_ones_are_refused(lockstep_sim):
 
 def test_warp_backend_serves_several_robots(tmp_path):
     # MuJoCo Warp on the CPU (slow, ~15-20 ms a step, but the same code as on a GPU): two robots, one world each.
-    sim = Sim(tmp_path, "{backend: warp, device: cpu, robots: [w0, w1], lockstep: true, camera_rate_hz: 0}",
-              robot="w0")
+    # settle_s 0: 15 s of standing at ~15-20 ms a step would take minutes here.
+    sim = Sim(tmp_path, "{backend: warp, device: cpu, robots: [w0, w1], lockstep: true, camera_rate_hz: 0, "
+                        "settle_s: 0}", robot="w0")
     try:
         sim.wait_ready(robot="w0")
         truths = {r: sim.bus.subscriber("sim/truth", robot=r) for r in ("w0", "w1")}

@@ -254,8 +254,9 @@ def test_duration_option_holds_or_cuts():
 
 def test_an_earlier_generator_version_makes_its_trajectories_again():
     """Version 2's held-out tosses are what committed results were evaluated on (docs/results/wbc/h200_v2_1450it/,
-    the issue's eval_toss.json until the version-3 default): generate(..., version=2) makes them again. The pinned values are those version 2's own code (commit 613fad8)
-    made for seed 1; version 3's wind-up is pitched down, version 2's cocked up."""
+    the issue's eval_toss.json until the version-3 default): generate(..., version=2) makes them again. The pinned
+    values are those version 2's own code (commit 613fad8) made for seed 1; version 3's wind-up is pitched down,
+    version 2's cocked up."""
     v2 = generate("toss", 2, seed=1, version=2)
     assert v2.meta["generator"]["version"] == 2 and "--generator-version 2" in v2.meta["source"]
     assert v2.info(0)["events_s"] == {"grasp_s": 1.675, "windup_s": 3.62, "release_s": 4.12,

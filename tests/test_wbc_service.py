@@ -99,6 +99,24 @@ def test_stand_refuse_track_and_survive_garbage(stack):
     assert {c.mode for c in commands} >= {msgs.JointCommand.MODE_POSITION}
 
 
+def test_a_standing_robot_is_not_stood_up_again(stack):
+    _, statuses, _ = stack
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 90.0, interval_s=0.2, what="standing")
+    events = [st.last_event for st in statuses if st.last_event]
+    # The simulator's robot starts standing (settled under the default pose's PD): straight to STAND.
+    assert any(e.startswith("DAMP -> STAND: joint states arrived: standing already") for e in events), events
+    assert not any("STAND_UP" in e for e in events), events
+
+
+@pytest.mark.wbc_params(standing_within_rad=0.0)
+def test_a_robot_off_its_default_pose_is_stood_up(stack):
+    _, statuses, _ = stack
+    wait_for(lambda: latest_metrics(statuses).get("mode") == STAND, 90.0, interval_s=0.2, what="standing")
+    events = [st.last_event for st in statuses if st.last_event]
+    assert any(e.startswith("DAMP -> STAND_UP: joint states arrived") for e in events), events
+    assert any(e.startswith("STAND_UP -> STAND: stood up") for e in events), events
+
+
 def test_stale_odometry_stops_tracking_and_stale_joint_states_damp(stack):
     bus, statuses, procs = stack
     sim, odom, wbc = procs

@@ -40,7 +40,6 @@ from umi_traj.rotations import quat_from_matrix, quat_to_rotvec
 from umi_traj.trajset import Anchor, resample
 
 HIDDEN_GROUP = 5  # a geom group the default visual options do not draw
-STAND_S = 2.0  # simulated standing before the standing TCP pose is read (the base settles in ~1 s)
 
 
 def _pose(xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
@@ -58,7 +57,7 @@ def standing_tcp_in_world(robot: RobotModel) -> np.ndarray:
     from umi_sim.backend import make_backend
 
     sim = make_backend("mujoco", robot)  # PD towards the default pose from reset on
-    sim.step(round(STAND_S / sim.dt_s))
+    sim.settle()  # as the simulator service's robot starts (its settle_s)
     data = mujoco.MjData(robot.mj)
     data.qpos[:] = sim.qpos(0)
     mujoco.mj_kinematics(robot.mj, data)

@@ -60,6 +60,11 @@ def _yaw_quat(yaw_rad: float) -> np.ndarray:
     return np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)])
 
 
+# Long enough that the PD stand from the home keyframe has all but stopped creeping (the TCP ~1 mm per second
+# then, less after; `Backend.settle`): the simulator service's default and the simulated demonstrations' stance.
+SETTLE_S = 15.0
+
+
 class Backend(ABC):
     """n_robots robots, each in its own world, stepped together."""
 
@@ -102,7 +107,21 @@ class Backend(ABC):
     @abstractmethod
     def _set_sliding_friction(self, robot: int, geom_ids: np.ndarray, sliding: float) -> None: ...
 
+    @abstractmethod
+    def _restart_clock(self) -> None:
+        """Every robot's simulated time back to 0 (its state as it is)."""
+
     # --- shared -------------------------------------------------------------------------------------------------
+    def settle(self, seconds: float = SETTLE_S) -> None:
+        """Stand every robot under the default pose's PD for ``seconds`` of physics, then start the clock again at
+        0 with the robots as they stand: from the home keyframe the PD stand creeps for ~12 s (the base 1.9 cm
+        lower, the TCP 4.3 cm ahead and 4.4 cm lower at 15 s than at 1 s; docs/sim.md, "Start-up"), so a robot that
+        starts there stands where it will go on standing only after that."""
+        if seconds > 0:
+            self.step(round(seconds / self.dt_s))
+            self._restart_clock()
+            self.step_count = 0
+
     def sim_time_s(self, robot: int = 0) -> float:
         return float(self._host_rows(robot)["time"])
 
@@ -210,6 +229,9 @@ class MujocoBackend(Backend):
         self.data.qpos[:] = qpos
         self.data.qvel[:] = qvel
         mujoco.mj_step1(self.mj, self.data)
+
+    def _restart_clock(self) -> None:
+        self.data.time = 0.0
 
     def _set_body_mass(self, robot: int, body_id: int, mass_kg: float) -> None:
         self.mj.body_mass[body_id] = mass_kg

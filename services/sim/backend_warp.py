@@ -121,6 +121,10 @@ class WarpBackend(Backend):
         self.step_count = 0
         self._rows_cache = None
 
+    def _restart_clock(self) -> None:
+        self.d.time.assign(np.zeros(self.n_robots, dtype=np.float32))
+        self._rows_cache = None
+
     def set_targets(self, robot: int, targets: PdTargets) -> None:
         h = self._host_targets
         h["q"][robot], h["dq"][robot], h["kp"][robot], h["kd"][robot] = (

@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from umi_core import msgs
 from umi_core.clock import now_ns
 from umi_core.service import Service, ServiceConfig, Tick
-from umi_sim.backend import Backend, RobotState, make_backend
+from umi_sim.backend import SETTLE_S, Backend, RobotState, make_backend
 from umi_sim.model import RobotModel
 from umi_sim.pd import CommandChecker, CommandRejected, PdTargets
 from umi_sim.prop import Prop
@@ -60,6 +60,8 @@ class SimConfig(ServiceConfig):
     realtime_factor: float = Field(1.0, gt=0.0, le=100.0)
     control_latency_s: float = Field(0.020, ge=0.0, le=1.0)
     command_timeout_s: float = Field(0.25, gt=0.0)
+    settle_s: float = Field(SETTLE_S, ge=0.0, le=120.0, description="physics run at the default pose's PD before "
+                            "the clock starts, so that the robot stands settled from t = 0 (Backend.settle)")
     camera_rate_hz: float = Field(20.0, ge=0.0, le=60.0, description="0 = no camera")
     camera_width_px: int = Field(224, ge=16)
     camera_height_px: int = Field(224, ge=16)
@@ -218,6 +220,7 @@ class SimService(Service):
         if len(set(robot_ids)) != len(robot_ids):
             raise ValueError(f"robot ids must be unique, got {robot_ids}")
         self.backend = make_backend(cfg.backend, self.model, n_robots=len(robot_ids), device=cfg.device)
+        self.backend.settle(cfg.settle_s)
         dt = self.backend.dt_s
         self.lock = threading.RLock()  # physics vs perturbation / lockstep queries
         self.step_index = 0

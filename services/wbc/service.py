@@ -14,6 +14,7 @@ the staleness), and stamps each command with the joint state's stamp, so a recei
 Modes (the status's ``mode`` metric; every change is an event):
 
     DAMP --(joint states arrive)--> STAND_UP --(stand_up_s)--> STAND --(trajectory starting near the TCP)--> TRACK
+    DAMP --(joint states arrive, every joint within standing_within_rad of the default pose)--> STAND
     TRACK --(the trajectory ended: no chunk came in time)--> HOLD: the controller keeps the TCP at the last target
     TRACK --(the followed policy server is lost: token gone or no chunk for policy_timeout_s)--> HOLD where the
           target is, then the fallback server (fallback_policy) is followed if it is alive (umi_wbc.policy_select)
@@ -69,6 +70,13 @@ class WbcService(Service):
         robot_model: str = "go2_arx5"
         smoothing_s: float = Field(0.1, ge=0.0, description="a new chunk is blended in over this time")
         stand_up_s: float = Field(2.0, gt=0.0)
+        # A robot already standing (the simulator holds the default pose until the first command; a robot handed
+        # over standing) is not stood up again from where it sags: a first target at the sagged pose drops it by
+        # the PD's own sag once more, and the feet slide (measured: the TCP 14 cm lower, then 3 cm ahead and
+        # lower than before, docs/wbc_service.md, "Start-up"). Lying damped (3 s of damping from standing, the
+        # MuJoCo backend), the calves are 0.9-1.0 rad from the default pose.
+        standing_within_rad: float = Field(0.3, ge=0.0, description="at start-up, every joint within this of "
+                                           "the default pose: STAND at once, no STAND_UP")
         start_max_error_m: float = 0.1
         start_max_error_rad: float = 0.5
         max_target_distance_m: float = 0.5
@@ -257,7 +265,12 @@ class WbcService(Service):
         self._state_stamp_ns = js.header.stamp_ns
         if self.mode == "DAMP" and state_ok:
             self._stand_from_q = q.copy()
-            self._set_mode("STAND_UP", now_s, "joint states arrived")
+            off_rad = float(np.abs(q - self.rt.default_q).max())
+            if off_rad <= cfg.standing_within_rad:
+                self._set_mode("STAND", now_s, f"joint states arrived: standing already (every joint within "
+                               f"{off_rad:.2f} rad of the default pose)")
+            else:
+                self._set_mode("STAND_UP", now_s, "joint states arrived")
         if self.mode in CONTROLLED and not (state_ok and odom_ok):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
             self._stalled_at_s = now_s
