@@ -32,6 +32,7 @@ services:
       backend: mujoco           # one robot on the CPU in real time; "warp" = MuJoCo Warp (many robots, GPU)
       control_latency_s: 0.02   # as in training
       command_timeout_s: 0.25   # then damping
+      settle_s: 15              # the PD stand run first: the robot stands settled from t = 0 (docs/sim.md)
       camera_rate_hz: 15
   odom:                         # the task frame: sim truth as a pose estimate -> odom/pose
     host: local
