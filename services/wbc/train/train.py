@@ -255,7 +255,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
           pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False,
           curriculum: Curriculum | None = None, reward_overrides: tuple[str, ...] = (),
           control_latency_range_s: tuple[float, float] | None = None, episode_s: float | None = None) -> dict:
-    """PPO for `iterations`, or until `max_wall_s` has passed (checked every save_interval iterations).
+    """PPO for `iterations`, or until `max_wall_s` has passed since the call (checked every save_interval
+    iterations; the env's creation counts: on a GPU with no kernel cache, its compilation took ~260 s).
 
     Under torchrun (WORLD_SIZE > 1: `umi wbc train --gpus N`) this process is one rank of a data-parallel run
     (umi_wbc.train.dist): its device, seed and share of `num_envs` follow from its rank; rank 0 writes.
@@ -268,6 +269,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     curriculum: the sigma levels (None: the facts', or a resumed run's; a resumed run at a level past the end of
     shorter ones goes on at their last).
     reward_overrides: `--reward` texts (config.rewards_with) applied to the facts' table, or a resumed run's."""
+    t_call = time.perf_counter()
     rank = dist.current()
     device = dist.rank_device(device, rank)
     dist.init(device, rank)
@@ -313,7 +315,9 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         runner.learn(chunk, init_at_random_ep_len=done == 0)
         runner.current_learning_iteration += 1
         done += chunk
-        if dist.rank0_decides(max_wall_s is not None and time.perf_counter() - t0 >= max_wall_s, device, rank):
+        # From the call, not from t0: a budget that left out the env's creation (MuJoCo Warp compiling its
+        # kernels) ran a job 260 s past it (the H100 run of 2026-12-24, docs/wbc.md "Trained on version 3").
+        if dist.rank0_decides(max_wall_s is not None and time.perf_counter() - t_call >= max_wall_s, device, rank):
             break
     if log.file is not None:
         log.file.close()

@@ -35,8 +35,8 @@ def train(
     steps_per_env: Annotated[int, typer.Option(min=1, help="rollout length per iteration")] = 24,
     seed: int = 0,
     resume: Annotated[Path | None, typer.Option(help="an rsl-rl checkpoint (model_<it>.pt) to continue")] = None,
-    minutes: Annotated[float | None, typer.Option(help="stop at the first checkpoint after this wall-clock time")]
-    = None,
+    minutes: Annotated[float | None, typer.Option(help="stop at the first checkpoint after this wall-clock time "
+                                                       "(from the start, the env's creation included)")] = None,
     gpus: Annotated[int, typer.Option(min=1, help="ranks on this host, one per GPU (with --device cpu: gloo "
                                                   "processes); --envs is their total")] = 1,
     entropy_coef: Annotated[float | None, typer.Option(min=0.0, help="PPO entropy bonus (default: the facts' "
