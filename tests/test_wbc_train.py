@@ -570,12 +570,11 @@ def test_training_time_to_a_checkpoint_sums_each_processs_clock_from_the_metrics
     # Iterations 0-1, then resumed from model_1 (the killed process's later rows dropped, as train() drops them):
     # the resumed process's clock starts again.
     rows = [(0, 10.0), (1, 20.0), (2, 5.0), (3, 15.0), (4, 25.0)]
-    path = tmp_path / "metrics.jsonl"
-    path.write_text("".join(json.dumps({"it": it, "wall_s": s}) + "\n" for it, s in rows))
-    assert metrics_wall_s(path, 1) == pytest.approx(20.0)
-    assert metrics_wall_s(path, 3) == pytest.approx(20.0 + 15.0)
-    assert metrics_wall_s(path, 4) == pytest.approx(20.0 + 25.0)
-    assert metrics_wall_s(path, 5) is None and metrics_wall_s(tmp_path / "none.jsonl", 1) is None
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps({"it": it, "wall_s": s}) + "\n" for it, s in rows))
+    assert metrics_wall_s(tmp_path, 1) == pytest.approx(20.0)
+    assert metrics_wall_s(tmp_path, 3) == pytest.approx(20.0 + 15.0)
+    assert metrics_wall_s(tmp_path, 4) == pytest.approx(20.0 + 25.0)
+    assert metrics_wall_s(tmp_path, 5) is None and metrics_wall_s(tmp_path / "none", 1) is None
 
 
 def test_a_runs_checkpoint_exports_from_the_cli_with_its_training_and_the_eval_records_it(toss_file, tmp_path):

@@ -351,21 +351,24 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     return result
 
 
-def metrics_wall_s(metrics: Path, last_it: int) -> float | None:
-    """Training time to the end of iteration ``last_it`` from a run's metrics.jsonl: each process's rows count
-    their time from its own start (a resumed chunk's clock starts again), so the time is the sum of each
-    process's last row at or before ``last_it``; None where the file does not reach that iteration."""
-    if not metrics.exists():
+def metrics_wall_s(run_dir: Path, last_it: int) -> float | None:
+    """Training time to the end of iteration ``last_it`` from a run's metrics.jsonl (curves.read_metrics): each
+    process's rows count their time from its own start (a resumed chunk's clock starts again), so the time is
+    the sum of each process's last row at or before ``last_it``; None where the rows do not reach it."""
+    from umi_wbc.train.curves import read_metrics
+
+    try:
+        rows = read_metrics(run_dir)
+    except FileNotFoundError:
         return None
-    total, run_s, prev_s, reached = 0.0, 0.0, -1.0, False
-    for line in metrics.read_text().splitlines():
-        row = json.loads(line)
+    total, run_s, prev_s = 0.0, 0.0, -1.0
+    for row in rows:
+        if row["it"] > last_it:
+            break
         if row["wall_s"] < prev_s:  # a new process's rows
             total, run_s = total + run_s, 0.0
-        prev_s = row["wall_s"]
-        if row["it"] <= last_it:
-            run_s, reached = row["wall_s"], reached or row["it"] == last_it
-    return total + run_s if reached else None
+        prev_s = run_s = row["wall_s"]
+    return total + run_s if any(r["it"] == last_it for r in rows) else None
 
 
 def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path, device: str = "cpu",
@@ -384,4 +387,4 @@ def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str 
     return export_controller(runner, env, Path(out_dir), variant=config["variant"], iterations=done,
                              trajectories=config["trajectories"], checkpoint=str(checkpoint),
                              env_steps=done * config["ppo"]["num_steps_per_env"] * config["num_envs"],
-                             train_wall_s=metrics_wall_s(run_dir / "metrics.jsonl", done - 1))
+                             train_wall_s=metrics_wall_s(run_dir, done - 1))
