@@ -264,12 +264,12 @@ class WbcService(Service):
         q = np.asarray(js.position_rad)
         self._state_stamp_ns = js.header.stamp_ns
         if self.mode == "DAMP" and state_ok:
-            self._stand_from_q = q.copy()
             off_rad = float(np.abs(q - self.rt.default_q).max())
             if off_rad <= cfg.standing_within_rad:
                 self._set_mode("STAND", now_s, f"joint states arrived: standing already (every joint within "
                                f"{off_rad:.2f} rad of the default pose)")
             else:
+                self._stand_from_q = q.copy()
                 self._set_mode("STAND_UP", now_s, "joint states arrived")
         if self.mode in CONTROLLED and not (state_ok and odom_ok):
             self._set_mode("STAND", now_s, "stale " + ("joint states" if not state_ok else "odometry"))
