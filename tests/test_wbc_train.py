@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -607,3 +608,40 @@ def test_a_runs_checkpoint_exports_from_the_cli_with_its_training_and_the_eval_r
     assert r["train"] == {k: meta[k] for k in ("variant", "iterations", "env_steps", "train_wall_s", "trajectories",
                                                "checkpoint")}
     assert umi_cli("wbc", "export", str(tmp_path / "nowhere"), timeout_s=60).returncode != 0
+
+
+DEFAULT_CONTROLLER = Path(__file__).resolve().parents[1] / "services" / "wbc" / "controllers" / "default"
+
+
+def test_a_warm_start_takes_a_controllers_actor_and_its_first_iterations_train_the_new_critic_alone(toss_file,
+                                                                                                     tmp_path):
+    from umi_wbc.train.train import train
+
+    meta0 = json.loads((DEFAULT_CONTROLLER / "controller.json").read_text())
+    start = meta0["iterations"]
+    result = train(toss_file, tmp_path / "warm", iterations=2, num_envs=2, device="cpu", num_steps_per_env=4,
+                   init_from=DEFAULT_CONTROLLER, critic_warmup_iterations=1, init_std=0.3)
+    assert result["iterations"] == start + 2  # the controller's iterations count on
+    exported = torch.jit.load(str(DEFAULT_CONTROLLER / "controller.pt")).state_dict()
+    # weights_only=False: rsl-rl's checkpoint holds plain Python "infos"; this run wrote it just now.
+    warmed = torch.load(tmp_path / "warm" / f"model_{start}.pt", weights_only=False)
+    after = torch.load(tmp_path / "warm" / f"model_{start + 1}.pt", weights_only=False)
+    actor = warmed["actor_state_dict"]
+    mlp_keys = [k for k in exported if k.startswith("mlp.")]
+    assert mlp_keys and all(torch.equal(actor[k], exported[k]) for k in mlp_keys)  # frozen through the warm-up
+    # Adam kept moments for the critic's parameters alone in the warm-up (the actor's had no gradient), and
+    # for the actor's too once it trains.
+    n_actor = len(actor)  # the MLP's weights and the noise std (no observation normaliser in this one)
+    assert len(warmed["optimizer_state_dict"]["state"]) == len(after["optimizer_state_dict"]["state"]) - n_actor
+    assert not all(torch.equal(after["actor_state_dict"][k], exported[k]) for k in mlp_keys)
+    meta = json.loads((tmp_path / "warm" / "controller.json").read_text())
+    assert meta["iterations"] == start + 2 and meta["env_steps"] == meta0["env_steps"] + 2 * 4 * 2
+    assert meta["train_wall_s"] == pytest.approx(meta0["train_wall_s"] + result["wall_s"])
+    assert meta["init_from"] == str(DEFAULT_CONTROLLER) and meta["critic_warmup_iterations"] == 1
+    # Another observation layout is refused with what differs named; so is a warm start that is also a resume.
+    with pytest.raises(LayoutMismatch, match="target_times_s"):
+        train(toss_file, tmp_path / "other", variant="no_preview", iterations=1, num_envs=2, device="cpu",
+              num_steps_per_env=4, init_from=DEFAULT_CONTROLLER)
+    with pytest.raises(ValueError, match="not both"):
+        train(toss_file, tmp_path / "both", iterations=1, num_envs=2, device="cpu", init_from=DEFAULT_CONTROLLER,
+              resume=tmp_path / "warm" / f"model_{start}.pt")

@@ -2,6 +2,8 @@
 
   python tools/device/wbc_job.py main   --budget-s 520   # env bench, train "ours" (time-boxed), eval 500 toss
   python tools/device/wbc_job.py main --resume-from .dev/ours/ours.tgz --no-bench  # continue a returned run
+  python tools/device/wbc_job.py main --init-from services/wbc/controllers/default --eval-first \
+      services/wbc/controllers/default ...   # a new run from the committed controller (its run's files lost)
   python tools/device/wbc_job.py data; python tools/device/wbc_job.py main --name ent003 --entropy-coef 0.003 \
       --no-bench --no-cache-out > $OUT/ent003.txt 2>&1 &  ... ; wait  # runs of other knobs side by side
   python tools/device/wbc_job.py ablate --iterations N --variants ours,no_preview,...  # equal-budget Table 1
@@ -143,6 +145,7 @@ def train_and_eval(
     max_wall_s: float | None,
     episodes: int,
     resume: Path | None = None,
+    init_from: str | None = None,
 ) -> dict:
     from umi_wbc.train.eval import evaluate
     from umi_wbc.train.train import train
@@ -165,6 +168,8 @@ def train_and_eval(
         step_graphs=ARGS.step_graphs,
         curriculum=ARGS.curriculum,
         reward_overrides=tuple(ARGS.reward),
+        init_from=init_from,
+        critic_warmup_iterations=ARGS.critic_warmup_it if init_from else 0,
     )
     log(f"trained {variant}: {json.dumps(result)}")
     t = time.perf_counter()
@@ -190,17 +195,30 @@ def main(args) -> None:
         results["env_bench"] = env_bench(args.envs, timeout_s=min(240.0, args.budget_s / 3))
         log(f"env bench: {json.dumps(results['env_bench'])}")
         (OUT / "env_bench.json").write_text(json.dumps(results["env_bench"], indent=1))
+    if args.eval_first:
+        # A committed controller on this GPU before the run, beside which the run's own evaluation reads: the same
+        # machine, set and protocol. First, so that it is there if the budget cuts the rest short.
+        from umi_wbc.train.eval import evaluate
+
+        t = time.perf_counter()
+        results["eval_first"] = evaluate(args.eval_first, toss_eval, episodes=args.episodes, device=args.device,
+                                         episode_s=args.episode_s)
+        results["eval_first"]["eval_wall_s"] = time.perf_counter() - t
+        log(f"eval {args.eval_first}: {json.dumps(results['eval_first'])}")
+        (OUT / "eval_first.json").write_text(json.dumps(results["eval_first"], indent=1))
     run = WORK / args.name
     if args.resume_from:
         unpack_run(args.resume_from, run)
     resume = last_checkpoint(run) if args.resume or args.resume_from else None
     left = args.budget_s - (time.perf_counter() - T0) - args.reserve_s
-    results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume)
+    results["ours"] = train_and_eval("ours", toss_train, toss_eval, run, args.iterations, left, args.episodes, resume,
+                                     init_from=args.init_from)
     results["knobs"] = {"envs": args.envs, "entropy_coef": args.entropy_coef, "init_std": args.init_std,
                         "pose_latency_ms": args.pose_latency_ms, "control_latency_ms": args.control_latency_ms,
                         "train_episode_s": args.train_episode_s, "step_graphs": args.step_graphs,
                         "pos_curriculum": args.pos_curriculum, "orn_curriculum": args.orn_curriculum,
-                        "reward": args.reward}
+                        "reward": args.reward, "init_from": args.init_from,
+                        "critic_warmup_it": args.critic_warmup_it if args.init_from else None}
     pack_run(run, args.name)
     (OUT / ("main.json" if args.name == "ours" else f"main_{args.name}.json")).write_text(json.dumps(results, indent=1))
 
@@ -321,6 +339,10 @@ if __name__ == "__main__":
                    help="PPO iterations in this call (a resumed run: this many more than its checkpoint)")
     m.add_argument("--resume", action="store_true", help="continue /tmp/wbc_job/NAME from its last checkpoint")
     m.add_argument("--resume-from", help="a NAME.tgz of an earlier call (carried from another machine): continue it")
+    m.add_argument("--init-from", help="a controller directory (the tree's default): a new run's actor from it")
+    m.add_argument("--critic-warmup-it", type=int, default=50,
+                   help="with --init-from: the first iterations train the new critic alone")
+    m.add_argument("--eval-first", help="a controller directory to evaluate on this GPU before training")
     m.add_argument("--no-bench", dest="bench", action="store_false")
     m.add_argument("--name", default="ours",
                    help="the run's name (its folder, tgz and main_NAME.json): runs of other knobs side by side")
@@ -367,6 +389,8 @@ if __name__ == "__main__":
         rewards_with(args.reward)
     except ValueError as exc:
         p.error(str(exc))
+    if args.job == "main" and args.init_from and (args.resume or args.resume_from):
+        p.error("--init-from starts a new run from a controller; --resume / --resume-from continue one: give one")
     if args.job == "ablate" and args.resume_from and "," in args.variants:
         p.error("--resume-from continues one variant's run: give one --variants name")
     if args.detach and not os.environ.get(IS_DETACHED_ENV):

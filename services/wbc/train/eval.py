@@ -53,7 +53,8 @@ def _segments(trajectories: TrajectorySet, device) -> tuple[list[str], torch.Ten
     return labels, torch.tensor([[t for _, t in order] for order in orders], device=device)
 
 
-TRAIN_PROVENANCE = ("variant", "iterations", "env_steps", "train_wall_s", "trajectories", "resumed_from", "checkpoint")
+TRAIN_PROVENANCE = ("variant", "iterations", "env_steps", "train_wall_s", "trajectories", "resumed_from", "checkpoint",
+                    "init_from", "critic_warmup_iterations")
 
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",

@@ -236,6 +236,40 @@ def _tuples(recorded: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()}
 
 
+def init_actor_from_controller(runner, env: WbcEnv, controller_dir: str | Path) -> dict:
+    """Warm start: a new run's actor takes an exported controller's weights (its MLP, and its observation
+    normaliser where it has one; the action noise is the run's init_std), for training on with other knobs where only the controller is
+    at hand (a run's checkpoints are not committed: a session that lost them can still go on from the default).
+    The critic starts anew (train's critic_warmup_iterations). Returns the controller's metadata."""
+    from umi_wbc.controller import load_controller
+    from umi_wbc.obs import LayoutMismatch
+
+    controller = load_controller(controller_dir, env.spec, expected=env.layout)  # refuses another layout
+    try:
+        missing, unexpected = runner.alg.actor.load_state_dict(controller.policy.state_dict(), strict=False)
+    except RuntimeError as exc:  # a tensor of another shape
+        raise LayoutMismatch(f"{controller_dir}/controller.pt does not fit this run's actor ({exc}); it was trained "
+                         "with other hidden sizes") from None
+    missing = [k for k in missing if not k.startswith("distribution.")]  # the noise std: not in an export
+    if missing or unexpected:
+        raise LayoutMismatch(f"{controller_dir}/controller.pt does not fit this run's actor (missing {missing}, "
+                         f"unexpected {unexpected}): it was trained with another network")
+    return controller.metadata
+
+
+def _set_actor_frozen(runner, frozen: bool, learning_rate: float) -> None:
+    """The critic's warm-up after a warm start: with the actor frozen, PPO's update fits the new critic alone
+    (the surrogate loss has no gradient; Adam skips parameters without one). A new critic's values are noise at
+    first, and the advantages from them would pull a trained actor anywhere. The KL of a frozen actor is 0, so
+    the adaptive schedule raised the learning rate meanwhile: it goes back to the configured one."""
+    for param in runner.alg.actor.parameters():
+        param.requires_grad_(not frozen)
+    if not frozen:
+        runner.alg.learning_rate = learning_rate
+        for group in runner.alg.optimizer.param_groups:
+            group["lr"] = learning_rate
+
+
 def _earlier_wall_s(resume: str | Path | None) -> float | None:
     """The training time of the chunks before a resumed one (their train_result.json beside the checkpoint), so
     that a controller trained in chunks records the whole of it; 0 for a new run, None where it was not recorded."""
@@ -254,7 +288,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
           progress=None, entropy_coef: float | None = None, init_std: float | None = None,
           pose_latency_range_s: tuple[float, float] | None = None, step_graphs: bool = False,
           curriculum: Curriculum | None = None, reward_overrides: tuple[str, ...] = (),
-          control_latency_range_s: tuple[float, float] | None = None, episode_s: float | None = None) -> dict:
+          control_latency_range_s: tuple[float, float] | None = None, episode_s: float | None = None,
+          init_from: str | Path | None = None, critic_warmup_iterations: int = 0) -> dict:
     """PPO for `iterations`, or until `max_wall_s` has passed since the call (checked every save_interval
     iterations; the env's creation counts: on a GPU with no kernel cache, its compilation took ~260 s).
 
@@ -268,7 +303,14 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     step_graphs: the env's torch phases as CUDA graphs (WbcEnv.capture_step_graphs; CUDA only).
     curriculum: the sigma levels (None: the facts', or a resumed run's; a resumed run at a level past the end of
     shorter ones goes on at their last).
-    reward_overrides: `--reward` texts (config.rewards_with) applied to the facts' table, or a resumed run's."""
+    reward_overrides: `--reward` texts (config.rewards_with) applied to the facts' table, or a resumed run's.
+    init_from: an exported controller's directory: a new run whose actor starts from it (init_actor_from_controller;
+    its iterations, env steps and training time count on from the controller's); its first
+    critic_warmup_iterations of `iterations` train the new critic alone (_set_actor_frozen)."""
+    if init_from is not None and resume is not None:
+        raise ValueError("give either resume (a run's checkpoint) or init_from (a controller), not both")
+    if critic_warmup_iterations and init_from is None:
+        raise ValueError("critic_warmup_iterations is for a warm start (init_from): a resumed run keeps its critic")
     t_call = time.perf_counter()
     rank = dist.current()
     device = dist.rank_device(device, rank)
@@ -304,17 +346,28 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         log.drop_rows_from(runner.current_learning_iteration)
         if infos and "curriculum" in infos:
             env.set_curriculum_state(infos["curriculum"])
+    warm_start = None
+    if init_from is not None:
+        warm_start = init_actor_from_controller(runner, env, init_from)
+        runner.current_learning_iteration = warm_start["iterations"]  # its checkpoints and rows count on
+    warmup_left = critic_warmup_iterations
+    _set_actor_frozen(runner, warmup_left > 0, train_cfg["algorithm"]["learning_rate"])
     t0 = time.perf_counter()
     done = 0
     while done < iterations:
-        # Chunks of save_interval iterations, so that a wall-clock budget ends at a checkpoint.
-        chunk = min(train_cfg["save_interval"], iterations - done)
+        # Chunks of save_interval iterations, so that a wall-clock budget ends at a checkpoint; the critic's
+        # warm-up ends at one too.
+        chunk = min(train_cfg["save_interval"], iterations - done, warmup_left or iterations)
         # Episodes start at random lengths in each process's first chunk, a resumed one too: its envs are new, and
         # all of them in step would start, fall and reset together (the 1500-it H100 run, resumed at 800 without
         # this, shows the mean episode collapse and the error oscillate for ~150 iterations after the resume).
         runner.learn(chunk, init_at_random_ep_len=done == 0)
         runner.current_learning_iteration += 1
         done += chunk
+        if warmup_left:
+            warmup_left -= chunk
+            if not warmup_left:
+                _set_actor_frozen(runner, False, train_cfg["algorithm"]["learning_rate"])
         # From the call, not from t0: a budget that left out the env's creation (MuJoCo Warp compiling its
         # kernels) ran a job 260 s past it (the H100 run of 2026-12-24, docs/wbc.md "Trained on version 3").
         if dist.rank0_decides(max_wall_s is not None and time.perf_counter() - t_call >= max_wall_s, device, rank):
@@ -323,14 +376,16 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         log.file.close()
     close_log_writer()
     wall_s = time.perf_counter() - t0
-    earlier_wall_s = _earlier_wall_s(resume)
+    earlier_wall_s = _earlier_wall_s(resume) if warm_start is None else warm_start.get("train_wall_s")
     total_wall_s = None if earlier_wall_s is None else earlier_wall_s + wall_s
     digests = dist.compare_weights([runner.alg.actor, runner.alg.critic], rank)
     total_iterations = runner.current_learning_iteration
     steps_per_iteration = num_steps_per_env * local_envs * rank.world_size
-    # env_steps: the whole run's (a resumed run's earlier iterations included; what the controller was trained
-    # with); the rates: this process's iterations.
-    env_steps, this_run_steps = total_iterations * steps_per_iteration, done * steps_per_iteration
+    # env_steps: the whole run's (a resumed run's earlier iterations included, a warm start's controller's;
+    # what the controller was trained with); the rates: this process's iterations.
+    this_run_steps = done * steps_per_iteration
+    env_steps = (total_iterations * steps_per_iteration if warm_start is None
+                 else warm_start["env_steps"] + this_run_steps)
     result = {"out_dir": str(out_dir), "variant": variant, "iterations": total_iterations, "this_run_iterations": done,
               "wall_s": wall_s, "total_wall_s": total_wall_s, "env_steps": env_steps,
               "this_run_env_steps": this_run_steps,
@@ -343,7 +398,9 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     if rank.main:
         export_controller(runner, env, out_dir, variant=variant, iterations=total_iterations,
                           trajectories=str(trajectories), env_steps=env_steps, train_wall_s=total_wall_s,
-                          resumed_from=str(resume) if resume is not None else None)
+                          resumed_from=str(resume) if resume is not None else None,
+                          **({} if init_from is None else {"init_from": str(init_from),
+                                                          "critic_warmup_iterations": critic_warmup_iterations}))
         (out_dir / "train_result.json").write_text(json.dumps(result, indent=1))
     if torch.cuda.is_available():
         torch.cuda.synchronize()

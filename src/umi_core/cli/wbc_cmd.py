@@ -35,6 +35,10 @@ def train(
     steps_per_env: Annotated[int, typer.Option(min=1, help="rollout length per iteration")] = 24,
     seed: int = 0,
     resume: Annotated[Path | None, typer.Option(help="an rsl-rl checkpoint (model_<it>.pt) to continue")] = None,
+    init_from: Annotated[Path | None, typer.Option(help="an exported controller's directory: a new run whose "
+                                                        "actor starts from it (a new critic)")] = None,
+    critic_warmup: Annotated[int, typer.Option(min=0, help="with --init-from: the first iterations train the "
+                                                           "new critic alone")] = 50,
     minutes: Annotated[float | None, typer.Option(help="stop at the first checkpoint after this wall-clock time "
                                                        "(from the start, the env's creation included)")] = None,
     gpus: Annotated[int, typer.Option(min=1, help="ranks on this host, one per GPU (with --device cpu: gloo "
@@ -69,6 +73,8 @@ def train(
     # The checks of the arguments come before the imports below (torch, MuJoCo Warp: seconds): refused at once.
     if envs % gpus:
         fail(f"--envs {envs} does not split evenly over {gpus} ranks: give a multiple of {gpus}")
+    if init_from is not None and resume is not None:
+        fail("--resume continues a run, --init-from starts one from a controller: give one of them")
     if step_graphs and not device.startswith("cuda"):
         fail(f"--step-graphs are CUDA graphs: use a --device cuda:N, or leave them off on {device}")
     try:
@@ -97,6 +103,7 @@ def train(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from umi_traj.trajset import TrajectoryFormatError
+    from umi_wbc.obs import LayoutMismatch
 
     columns = (TextColumn("[progress.description]{task.description}"), BarColumn(),
                TextColumn("{task.completed}/{task.total} it"), TimeElapsedColumn(), TimeRemainingColumn(),
@@ -115,8 +122,9 @@ def train(
                                progress=progress, entropy_coef=entropy_coef, init_std=init_std,
                                pose_latency_range_s=pose_latency_range_s, step_graphs=step_graphs,
                                curriculum=curriculum, reward_overrides=tuple(reward or ()),
-                               control_latency_range_s=control_latency_range_s, episode_s=episode_s)
-    except TrajectoryFormatError as exc:
+                               control_latency_range_s=control_latency_range_s, episode_s=episode_s,
+                               init_from=init_from, critic_warmup_iterations=critic_warmup if init_from else 0)
+    except (TrajectoryFormatError, LayoutMismatch, FileNotFoundError) as exc:
         fail(str(exc))
     if not rank.main:
         return
