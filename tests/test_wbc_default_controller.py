@@ -1,11 +1,10 @@
 """The committed controller (services/wbc/controllers/default) evaluated on this CPU agrees with its 500-episode eval.
 
 That evaluation is docs/results/wbc/eval_toss.json: 500 held-out tosses of the toss generator's version then
-(its JSON says which), on MuJoCo Warp on CUDA for the controllers up to the one trained on version 2, on the
-CPU for the one trained on version 3 (its GPU job's evaluation did not fit the session's device time;
-docs/wbc.md, "Trained on version 3"). A few CPU episodes of the same evaluation (the first trajectories of the
-same held-out set) must land within that evaluation's episode-to-episode spread: a broken export or a layout
-drift would move them out of it (and a CPU/GPU physics difference, where the evaluation ran on the GPU).
+(its JSON says which), on MuJoCo Warp on CUDA (its `device`; for the controller trained on version 3 before
+the long episodes, on the CPU: docs/wbc.md, "Trained on version 3"). A few CPU episodes of the same evaluation
+(the first trajectories of the same held-out set) must land within that evaluation's episode-to-episode
+spread: a broken export, a layout drift or a CPU/GPU physics difference would move them out of it.
 """
 
 from __future__ import annotations
@@ -48,7 +47,7 @@ def test_cpu_eval_of_the_default_controller_agrees_with_its_500_episode_eval(tmp
     bands = cpu["pos_err_cm_by_target_speed"]
     assert sum(b["steps_pct"] for b in bands.values()) == pytest.approx(100.0)
     weighted = sum(b["steps_pct"] * b["pos_err_cm"] for b in bands.values() if b["pos_err_cm"] is not None) / 100.0
-    assert cpu["survival_pct"] == 100.0  # every episode counts all its steps (of the 500: 97.6 % and up)
+    assert cpu["survival_pct"] == 100.0  # every episode counts all its steps (of the 500: 99.8 % on the GPU)
     steps = round(ref["episode_s"] / meta["policy_dt_s"])
     first_step_err_cm = cpu["pos_err_cm"] * steps - weighted * (steps - 1)
     assert 0.0 <= first_step_err_cm <= 100.0, first_step_err_cm

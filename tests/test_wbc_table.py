@@ -16,6 +16,16 @@ def _eval(pos: float, orn: float, surv: float, variant: str | None = None, itera
     return ev
 
 
+def test_table_takes_a_jobs_training_result_beside_the_controllers_recorded_training(tmp_path):
+    ev = {**_eval(1.38, 2.43, 99.8, "ours"), "train": {"iterations": 3900},
+          "train_result": {"iterations": 6150, "pos_err_m": 0.03, "orn_err_rad": 0.0720}}
+    (tmp_path / "eval_toss.json").write_text(json.dumps(ev))
+    out = umi_cli("wbc", "table", str(tmp_path / "eval_toss.json"), "--json")
+    assert out.returncode == 0, out.stderr
+    (row,) = json.loads(out.stdout)
+    assert row["iterations"] == 6150 and row["train_ema_cm_deg"] == "3.0 / 4.1"
+
+
 def test_table_orders_rows_as_table_1_and_names_runs_of_one_variant(tmp_path):
     # An ablation file (wbc_job.py: name -> evaluation, with a non-evaluation entry) and a run directory.
     (tmp_path / "ablation.json").write_text(json.dumps({

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 from pathlib import Path
@@ -542,6 +543,13 @@ def test_training_curves_take_the_resumed_chunks_rows_of_iterations_a_killed_chu
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert [(r["it"], r["pos_err_m"]) for r in read_metrics(tmp_path)] == [(0, 0.5), (1, 0.4), (2, 0.3), (3, 0.2),
                                                                            (4, 0.1)]
+    # The committed results keep them gzipped: the same rows.
+    packed = tmp_path / "packed"
+    packed.mkdir()
+    (packed / "metrics.jsonl.gz").write_bytes(gzip.compress((tmp_path / "metrics.jsonl").read_bytes()))
+    assert read_metrics(packed) == read_metrics(tmp_path)
+    with pytest.raises(FileNotFoundError, match="umi wbc train"):
+        read_metrics(tmp_path / "nowhere")
 
 
 def test_a_run_trained_in_chunks_writes_one_tensorboard_events_file(toss_file, tmp_path, monkeypatch):

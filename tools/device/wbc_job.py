@@ -176,7 +176,7 @@ def train_and_eval(
     ev = evaluate(run, eval_traj, episodes=episodes, device=ARGS.device, episode_s=ARGS.episode_s)
     ev["eval_wall_s"] = time.perf_counter() - t
     ev["variant"] = variant
-    ev["train"] = result
+    ev["train_result"] = result  # beside the eval's own "train" (the controller's recorded training)
     log(f"eval {variant}: {json.dumps(ev)}")
     (run / "eval_toss.json").write_text(json.dumps(ev, indent=1))
     return ev

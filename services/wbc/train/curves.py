@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
@@ -14,10 +15,16 @@ PANELS = (  # (metrics key, axis label, scale)
 
 
 def read_metrics(run_dir: str | Path) -> list[dict]:
+    """A run's rows: its metrics.jsonl, or metrics.jsonl.gz (the committed results keep them gzipped: a 2000-
+    iteration run's rows are 600 kB as text, a fifth of that compressed)."""
     path = Path(run_dir) / "metrics.jsonl"
-    if not path.exists():
+    if path.exists():
+        text = path.read_text()
+    elif path.with_suffix(".jsonl.gz").exists():
+        text = gzip.decompress(path.with_suffix(".jsonl.gz").read_bytes()).decode()
+    else:
         raise FileNotFoundError(f"{path} not found: give a run directory made by `umi wbc train`")
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = [json.loads(line) for line in text.splitlines() if line.strip()]
     # A chunk killed after its last checkpoint leaves rows of iterations that the chunk resumed from that
     # checkpoint writes again: the later row of an iteration is the one the run went on from.
     by_it = {r["it"]: r for r in rows}

@@ -45,7 +45,9 @@ def read_rows(sources: list[str | Path]) -> list[dict]:
             raise TableError(f"{path} holds no evaluation (keys {', '.join(EVAL_KEYS)}): give what "
                              "`umi wbc eval --json` or wbc_job.py wrote")
         for name, ev in found.items():
-            train = ev.get("train") or {}
+            # wbc_job.py's training result: "train_result" (beside the eval's own "train", the controller's
+            # recorded training); in job files before it, "train".
+            train = ev.get("train_result") or ev.get("train") or {}
             # The training's error EMAs at its end (with pushes and transports), where the job recorded them.
             ema = ((f"{100 * train['pos_err_m']:.1f} / {math.degrees(train['orn_err_rad']):.1f}")
                    if isinstance(train.get("pos_err_m"), float) and isinstance(train.get("orn_err_rad"), float)

@@ -238,8 +238,8 @@ def _tuples(recorded: dict) -> dict:
 
 def init_actor_from_controller(runner, env: WbcEnv, controller_dir: str | Path) -> dict:
     """Warm start: a new run's actor takes an exported controller's weights (its MLP, and its observation
-    normaliser where it has one; the action noise is the run's init_std), for training on with other knobs where only the controller is
-    at hand (a run's checkpoints are not committed: a session that lost them can still go on from the default).
+    normaliser where it has one; the action noise is the run's init_std), for training on with other knobs
+    where only the controller is at hand (checkpoints are not committed: a lost run goes on from the default).
     The critic starts anew (train's critic_warmup_iterations). Returns the controller's metadata."""
     from umi_wbc.controller import load_controller
     from umi_wbc.obs import LayoutMismatch
