@@ -183,6 +183,30 @@ def test_the_ppo_knobs_reach_the_runner_and_the_run_config(toss_file, tmp_path):
     assert rewards["root_height"] == {"weight": -0.5, "params": {"target_m": 0.35}}
     assert rewards["pose_reaching"]["params"] == {"coarse_frac": 0.5, "coarse_sigma_pos_m2": 0.1}
     assert rewards["body_ee_alignment"]["params"]["joints"] == ["joint1", "joint5"]
+    # Its controller records them, and a warm start from it keeps them (a knob given again wins), its action
+    # noise starting at the std the run ended at.
+    training = json.loads((tmp_path / "run" / "controller.json").read_text())["training"]
+    assert training["env"] == config["env"] and training["ppo"] == config["ppo"]
+    train(toss_file, tmp_path / "warm", iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
+          init_from=tmp_path / "run", reward_overrides=("root_height=-0.25",))
+    warm = json.loads((tmp_path / "warm" / "config.json").read_text())
+    assert warm["env"]["curriculum"] == cur and warm["env"]["episode_s"] == 3.0
+    assert warm["env"]["randomisation"]["control_latency_range_s"] == [0.01, 0.03]
+    assert warm["env"]["rewards"]["root_height"]["weight"] == -0.25
+    assert warm["env"]["rewards"]["pose_reaching"]["params"] == rewards["pose_reaching"]["params"]
+    assert warm["ppo"]["algorithm"]["entropy_coef"] == 0.0
+    assert warm["ppo"]["actor"]["distribution_cfg"]["init_std"] == pytest.approx(training["action_std"])
+    run_wall_s = json.loads((tmp_path / "run" / "controller.json").read_text())["train_wall_s"]
+    assert warm["warm_start"] == {"init_from": str(tmp_path / "run"), "iterations": 2, "env_steps": 2 * 4 * 2,
+                                  "train_wall_s": pytest.approx(run_wall_s)}
+    # An export of the warm-started run's checkpoint counts on from the controller, with the run's own knobs.
+    from umi_wbc.train.train import export_checkpoint
+
+    export_checkpoint(tmp_path / "warm", tmp_path / "warm" / "model_2.pt", tmp_path / "warm_ctrl")
+    meta = json.loads((tmp_path / "warm_ctrl" / "controller.json").read_text())
+    assert meta["iterations"] == 3 and meta["env_steps"] == 3 * 4 * 2 and meta["init_from"] == str(tmp_path / "run")
+    assert run_wall_s < meta["train_wall_s"] < run_wall_s + 60.0
+    assert meta["training"]["env"] == warm["env"]
 
 
 def test_reward_overrides_set_weights_and_numeric_parameters_and_bad_ones_are_refused():

@@ -54,8 +54,11 @@ def make_env(trajectories: str | Path, variant: Variant, num_envs: int, device: 
     return WbcEnv(cfg, packed, device=device)
 
 
-def export_controller(runner, env: WbcEnv, out_dir: Path, **provenance) -> Path:
-    """TorchScript + ONNX of the actor (observation normaliser included) and the metadata the runtime checks."""
+def export_controller(runner, env: WbcEnv, out_dir: Path, env_config: dict | None = None, **provenance) -> Path:
+    """TorchScript + ONNX of the actor (observation normaliser included) and the metadata the runtime checks,
+    with the knobs it was trained with (``training``: the run's env configuration, ``env_config`` where ``env``
+    is not the run's own, its PPO configuration, and the action noise std it ended at), which a warm start from
+    it keeps (train's init_from)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     runner.export_policy_to_jit(str(out_dir), "controller.pt")
     try:
@@ -67,9 +70,20 @@ def export_controller(runner, env: WbcEnv, out_dir: Path, **provenance) -> Path:
     meta = controller_metadata(
         env.layout, env.spec, policy_dt_s=env.dt, decimation=env.cfg.decimation,
         control_latency_s=env.cfg.control_latency_s, pose_latency_s=env.cfg.pose_latency_s,
-        onnx=onnx_ok, **provenance)
+        onnx=onnx_ok, **provenance,
+        training=json.loads(json.dumps({"env": env_config or asdict(env.cfg), "ppo": runner.cfg,
+                                        "action_std": _action_std(runner.alg.actor)},
+                                       default=str)))
     (out_dir / "controller.json").write_text(json.dumps(meta, indent=1))
     return out_dir
+
+
+def _action_std(actor) -> float:
+    """The Gaussian's std from its parameter (rsl-rl's output_std exists only after a forward pass: a loaded
+    checkpoint's actor has not made one), averaged over the joints."""
+    dist = actor.distribution
+    std = dist.std_param if hasattr(dist, "std_param") else dist.log_std_param.exp()
+    return float(std.detach().mean())
 
 
 class _EpisodeStats:
@@ -211,13 +225,22 @@ class _Knobs:
         """A resumed run keeps the knobs that the config.json beside its checkpoint recorded unless they are given
         again: a chunk continued without repeating --entropy-coef would otherwise go on with the default."""
         path = resume.parent / "config.json"
-        if not path.exists():
-            return
-        cfg = json.loads(path.read_text())
+        if path.exists():
+            self._fill(json.loads(path.read_text()), init_std_key="init_std")
+
+    def fill_from_controller(self, metadata: dict) -> None:
+        """A warm start keeps the knobs its controller was trained with (its ``training`` record; a controller
+        exported before it had one keeps none) unless they are given again, and starts its action noise at the
+        std that run ended at, not at the one that run started from."""
+        if "training" in metadata:
+            self._fill(metadata["training"], init_std_key="action_std")
+
+    def _fill(self, cfg: dict, init_std_key: str) -> None:
         if self.entropy_coef is None:
             self.entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
         if self.init_std is None:
-            self.init_std = cfg["ppo"]["actor"]["distribution_cfg"]["init_std"]
+            self.init_std = (cfg["ppo"]["actor"]["distribution_cfg"]["init_std"] if init_std_key == "init_std"
+                             else cfg["action_std"])
         for name in ("pose_latency_range_s", "control_latency_range_s"):
             recorded = cfg["env"]["randomisation"].get(name)
             if getattr(self, name) is None and recorded is not None:
@@ -255,6 +278,20 @@ def init_actor_from_controller(runner, env: WbcEnv, controller_dir: str | Path) 
         raise LayoutMismatch(f"{controller_dir}/controller.pt does not fit this run's actor (missing {missing}, "
                          f"unexpected {unexpected}): it was trained with another network")
     return controller.metadata
+
+
+def _controller_metadata(controller_dir: str | Path) -> dict:
+    path = Path(controller_dir) / "controller.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path} does not exist: --init-from takes a controller directory (umi wbc train "
+                                "or umi wbc export writes one)") from None
+
+
+def _warm_start_record(init_from: str | Path, metadata: dict) -> dict:
+    """What a warm-started run's config.json keeps of its controller: what its exports count on from."""
+    return {"init_from": str(init_from), **{k: metadata.get(k) for k in ("iterations", "env_steps", "train_wall_s")}}
 
 
 def _set_actor_frozen(runner, frozen: bool, learning_rate: float) -> None:
@@ -319,8 +356,12 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     out_dir = Path(out_dir)
     knobs = _Knobs(entropy_coef, init_std, pose_latency_range_s, curriculum,
                    control_latency_range_s=control_latency_range_s, episode_s=episode_s)
+    warm_start = None
     if resume is not None:
         knobs.fill_from_recorded(Path(resume))
+    elif init_from is not None:
+        warm_start = _controller_metadata(init_from)
+        knobs.fill_from_controller(warm_start)
     env = make_env(trajectories, variant, local_envs, device, seed + rank.rank,
                    pose_latency_range_s=knobs.pose_latency_range_s, curriculum=knobs.curriculum,
                    rewards=rewards_with(reward_overrides, knobs.rewards),
@@ -334,7 +375,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.json").write_text(json.dumps({
             "variant": variant, "trajectories": str(trajectories), "num_envs": num_envs, "seed": seed,
-            "world_size": rank.world_size, "step_graphs": step_graphs, "env": asdict(env.cfg), "ppo": train_cfg},
+            "world_size": rank.world_size, "step_graphs": step_graphs, "env": asdict(env.cfg), "ppo": train_cfg,
+            **({} if warm_start is None else {"warm_start": _warm_start_record(init_from, warm_start)})},
             indent=1, default=str))
     runner = _runner_class()(env, train_cfg, log_dir=str(out_dir) if rank.main else None, device=device)
     log = _IterationLog(runner, out_dir / "metrics.jsonl" if rank.main else None, iterations, progress, rank)
@@ -346,9 +388,8 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         log.drop_rows_from(runner.current_learning_iteration)
         if infos and "curriculum" in infos:
             env.set_curriculum_state(infos["curriculum"])
-    warm_start = None
     if init_from is not None:
-        warm_start = init_actor_from_controller(runner, env, init_from)
+        init_actor_from_controller(runner, env, init_from)
         runner.current_learning_iteration = warm_start["iterations"]  # its checkpoints and rows count on
     warmup_left = critic_warmup_iterations
     _set_actor_frozen(runner, warmup_left > 0, train_cfg["algorithm"]["learning_rate"])
@@ -441,7 +482,13 @@ def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str 
     runner = OnPolicyRunner(env, config["ppo"], log_dir=None, device=device)
     runner.load(str(checkpoint), map_location=device)  # a GPU run's checkpoint exports on a CPU machine too
     done = int(Path(checkpoint).stem.split("_")[-1]) + 1
+    steps_per_iteration = config["ppo"]["num_steps_per_env"] * config["num_envs"]
+    env_steps, wall_s = done * steps_per_iteration, metrics_wall_s(run_dir, done - 1)
+    warm = config.get("warm_start")
+    if warm is not None:  # a warm start's rows and steps are its own: the controller's come first
+        env_steps = warm["env_steps"] + (done - warm["iterations"]) * steps_per_iteration
+        wall_s = None if wall_s is None or warm["train_wall_s"] is None else warm["train_wall_s"] + wall_s
     return export_controller(runner, env, Path(out_dir), variant=config["variant"], iterations=done,
-                             trajectories=config["trajectories"], checkpoint=str(checkpoint),
-                             env_steps=done * config["ppo"]["num_steps_per_env"] * config["num_envs"],
-                             train_wall_s=metrics_wall_s(run_dir, done - 1))
+                             trajectories=config["trajectories"], checkpoint=str(checkpoint), env_steps=env_steps,
+                             env_config=config["env"],  # the env made here has the facts' knobs, not the run's
+                             train_wall_s=wall_s, **({} if warm is None else {"init_from": warm["init_from"]}))
