@@ -271,12 +271,12 @@ def init_actor_from_controller(runner, env: WbcEnv, controller_dir: str | Path) 
     try:
         missing, unexpected = runner.alg.actor.load_state_dict(controller.policy.state_dict(), strict=False)
     except RuntimeError as exc:  # a tensor of another shape
-        raise LayoutMismatch(f"{controller_dir}/controller.pt does not fit this run's actor ({exc}); it was trained "
-                         "with other hidden sizes") from None
+        raise LayoutMismatch(f"{controller_dir}/controller.pt does not fit this run's actor ({exc}); it was "
+                             "trained with other hidden sizes") from None
     missing = [k for k in missing if not k.startswith("distribution.")]  # the noise std: not in an export
     if missing or unexpected:
         raise LayoutMismatch(f"{controller_dir}/controller.pt does not fit this run's actor (missing {missing}, "
-                         f"unexpected {unexpected}): it was trained with another network")
+                             f"unexpected {unexpected}): it was trained with another network")
     return controller.metadata
 
 
