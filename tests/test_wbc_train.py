@@ -608,6 +608,12 @@ def test_training_time_to_a_checkpoint_sums_each_processs_clock_from_the_metrics
     assert metrics_wall_s(tmp_path, 3) == pytest.approx(20.0 + 15.0)
     assert metrics_wall_s(tmp_path, 4) == pytest.approx(20.0 + 25.0)
     assert metrics_wall_s(tmp_path, 5) is None and metrics_wall_s(tmp_path / "none", 1) is None
+    # Rows that name their process: a resumed chunk whose first row took longer than the last row before it
+    # (one-iteration chunks on a loaded machine) is still a new process.
+    rows = [(0, 0.6, 100.0), (1, 0.7, 200.0), (2, 0.8, 300.0)]
+    (tmp_path / "metrics.jsonl").write_text("".join(
+        json.dumps({"it": it, "wall_s": s, "process_start_unix_s": p}) + "\n" for it, s, p in rows))
+    assert metrics_wall_s(tmp_path, 2) == pytest.approx(0.6 + 0.7 + 0.8)
 
 
 def test_a_runs_checkpoint_exports_from_the_cli_with_its_training_and_the_eval_records_it(toss_file, tmp_path):

@@ -136,6 +136,8 @@ class _IterationLog:
 
     def __init__(self, runner, path: Path | None, total: int, progress=None, rank: dist.Rank | None = None):
         self.runner, self.progress, self.t0 = runner, progress, time.perf_counter()
+        # Which process wrote a row: each one's wall_s counts from its own start (metrics_wall_s sums them).
+        self.process_start_unix_s = round(time.time(), 3)
         self.rank = rank or dist.Rank()
         self.done, self.total, self.collect_s = 0, total, 0.0
         self.file = path.open("a") if path is not None else None  # rank 0's alone
@@ -154,6 +156,7 @@ class _IterationLog:
             return
         row = {
             "it": kwargs["it"], "wall_s": round(time.perf_counter() - self.t0, 3),
+            "process_start_unix_s": self.process_start_unix_s,
             "collect_s": round(kwargs["collect_time"], 4), "learn_s": round(kwargs["learn_time"], 4),
             "mean_reward": statistics.mean(lg.rewbuffer) if lg.rewbuffer else None,
             "mean_episode_s": statistics.mean(lg.lenbuffer) * env.dt if lg.lenbuffer else None,
@@ -391,28 +394,9 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     if init_from is not None:
         init_actor_from_controller(runner, env, init_from)
         runner.current_learning_iteration = warm_start["iterations"]  # its checkpoints and rows count on
-    warmup_left = critic_warmup_iterations
-    _set_actor_frozen(runner, warmup_left > 0, train_cfg["algorithm"]["learning_rate"])
     t0 = time.perf_counter()
-    done = 0
-    while done < iterations:
-        # Chunks of save_interval iterations, so that a wall-clock budget ends at a checkpoint; the critic's
-        # warm-up ends at one too.
-        chunk = min(train_cfg["save_interval"], iterations - done, warmup_left or iterations)
-        # Episodes start at random lengths in each process's first chunk, a resumed one too: its envs are new, and
-        # all of them in step would start, fall and reset together (the 1500-it H100 run, resumed at 800 without
-        # this, shows the mean episode collapse and the error oscillate for ~150 iterations after the resume).
-        runner.learn(chunk, init_at_random_ep_len=done == 0)
-        runner.current_learning_iteration += 1
-        done += chunk
-        if warmup_left:
-            warmup_left -= chunk
-            if not warmup_left:
-                _set_actor_frozen(runner, False, train_cfg["algorithm"]["learning_rate"])
-        # From the call, not from t0: a budget that left out the env's creation (MuJoCo Warp compiling its
-        # kernels) ran a job 260 s past it (the H100 run of 2026-12-24, docs/wbc.md "Trained on version 3").
-        if dist.rank0_decides(max_wall_s is not None and time.perf_counter() - t_call >= max_wall_s, device, rank):
-            break
+    done = _learn_in_chunks(runner, train_cfg, iterations, critic_warmup_iterations,
+                            None if max_wall_s is None else t_call + max_wall_s, device, rank)
     if log.file is not None:
         log.file.close()
     close_log_writer()
@@ -449,23 +433,57 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     return result
 
 
+def _learn_in_chunks(runner, train_cfg: dict, iterations: int, warmup_iterations: int, deadline: float | None,
+                     device: str, rank: dist.Rank) -> int:
+    """rsl-rl's learn() in chunks of save_interval iterations, so that a wall-clock deadline (perf_counter) ends
+    at a checkpoint; the critic's warm-up (its first warmup_iterations, the actor frozen) ends at one too.
+    Returns the iterations done."""
+    lr = train_cfg["algorithm"]["learning_rate"]
+    warmup_left = warmup_iterations
+    _set_actor_frozen(runner, warmup_left > 0, lr)
+    done = 0
+    while done < iterations:
+        chunk = min(train_cfg["save_interval"], iterations - done, warmup_left or iterations)
+        # Episodes start at random lengths in each process's first chunk, a resumed one too: its envs are new, and
+        # all of them in step would start, fall and reset together (the 1500-it H100 run, resumed at 800 without
+        # this, shows the mean episode collapse and the error oscillate for ~150 iterations after the resume).
+        runner.learn(chunk, init_at_random_ep_len=done == 0)
+        runner.current_learning_iteration += 1
+        done += chunk
+        if warmup_left:
+            warmup_left -= chunk
+            if not warmup_left:
+                _set_actor_frozen(runner, False, lr)
+        # The deadline counts from train()'s call, not from here: a budget that left out the env's creation
+        # (MuJoCo Warp compiling its kernels) ran a job 260 s past it (the H100 run of 2026-12-24, docs/wbc.md
+        # "Trained on version 3").
+        if dist.rank0_decides(deadline is not None and time.perf_counter() >= deadline, device, rank):
+            break
+    return done
+
+
 def metrics_wall_s(run_dir: Path, last_it: int) -> float | None:
     """Training time to the end of iteration ``last_it`` from a run's metrics.jsonl (curves.read_metrics): each
     process's rows count their time from its own start (a resumed chunk's clock starts again), so the time is
-    the sum of each process's last row at or before ``last_it``; None where the rows do not reach it."""
+    the sum of each process's last row at or before ``last_it``; None where the rows do not reach it. A row
+    names its process (``process_start_unix_s``); in files from before that, a clock that goes back marks a new
+    process (which misses a short chunk that took longer than the one before it)."""
     from umi_wbc.train.curves import read_metrics
 
     try:
         rows = read_metrics(run_dir)
     except FileNotFoundError:
         return None
-    total, run_s, prev_s = 0.0, 0.0, -1.0
+    total, run_s, prev_s, prev_process = 0.0, 0.0, -1.0, None
     for row in rows:
         if row["it"] > last_it:
             break
-        if row["wall_s"] < prev_s:  # a new process's rows
+        process = row.get("process_start_unix_s")
+        new_process = (process != prev_process) if process is not None else (row["wall_s"] < prev_s)
+        if new_process:
             total, run_s = total + run_s, 0.0
         prev_s = run_s = row["wall_s"]
+        prev_process = process
     return total + run_s if any(r["it"] == last_it for r in rows) else None
 
 
