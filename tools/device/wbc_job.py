@@ -85,7 +85,9 @@ def save_warp_cache() -> None:
 
 def pack_run(run: Path, name: str) -> None:
     """The run without its intermediate checkpoints (the last one stays, for --resume)."""
-    ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    from umi_wbc.train.train import run_checkpoints
+
+    ckpts = run_checkpoints(run)
     keep_ckpt = ckpts[-1] if ckpts else None
     with tarfile.open(OUT / f"{name}.tgz", "w:gz") as tar:
         for p in sorted(run.rglob("*")):
@@ -94,7 +96,9 @@ def pack_run(run: Path, name: str) -> None:
 
 
 def last_checkpoint(run: Path) -> Path:
-    ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    from umi_wbc.train.train import run_checkpoints
+
+    ckpts = run_checkpoints(run)
     if not ckpts:
         sys.exit(f"{run} holds no checkpoint (model_N.pt) to continue from")
     return ckpts[-1]

@@ -192,6 +192,6 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         # only with one on the same version of a generator (tests/test_wbc_default_controller.py).
         "trajectories_generator": {k: generator.get(k) for k in ("name", "version")} if generator else None,
         "nan_resets": env.nan_resets,
-        # What the controller records of its training (wbc_job replaces it with the whole training result).
+        # What the controller records of its training (wbc_job adds the whole training result: train_result).
         "train": {k: ctrl.metadata[k] for k in TRAIN_PROVENANCE if k in ctrl.metadata},
     }

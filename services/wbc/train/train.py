@@ -71,10 +71,8 @@ def export_controller(runner, env: WbcEnv, out_dir: Path, env_config: dict | Non
         env.layout, env.spec, policy_dt_s=env.dt, decimation=env.cfg.decimation,
         control_latency_s=env.cfg.control_latency_s, pose_latency_s=env.cfg.pose_latency_s,
         onnx=onnx_ok, **provenance,
-        training=json.loads(json.dumps({"env": env_config or asdict(env.cfg), "ppo": runner.cfg,
-                                        "action_std": _action_std(runner.alg.actor)},
-                                       default=str)))
-    (out_dir / "controller.json").write_text(json.dumps(meta, indent=1))
+        training={"env": env_config or asdict(env.cfg), "ppo": runner.cfg, "action_std": _action_std(runner.alg.actor)})
+    (out_dir / "controller.json").write_text(json.dumps(meta, indent=1, default=str))  # as config.json's
     return out_dir
 
 
@@ -229,21 +227,22 @@ class _Knobs:
         again: a chunk continued without repeating --entropy-coef would otherwise go on with the default."""
         path = resume.parent / "config.json"
         if path.exists():
-            self._fill(json.loads(path.read_text()), init_std_key="init_std")
+            cfg = json.loads(path.read_text())
+            self._fill(cfg, cfg["ppo"]["actor"]["distribution_cfg"]["init_std"])
 
     def fill_from_controller(self, metadata: dict) -> None:
         """A warm start keeps the knobs its controller was trained with (its ``training`` record; a controller
         exported before it had one keeps none) unless they are given again, and starts its action noise at the
         std that run ended at, not at the one that run started from."""
         if "training" in metadata:
-            self._fill(metadata["training"], init_std_key="action_std")
+            self._fill(metadata["training"], metadata["training"]["action_std"])
 
-    def _fill(self, cfg: dict, init_std_key: str) -> None:
+    def _fill(self, cfg: dict, init_std: float) -> None:
+        """The knobs not given, from a run's recorded configuration; ``init_std``: the noise to start at."""
         if self.entropy_coef is None:
             self.entropy_coef = cfg["ppo"]["algorithm"]["entropy_coef"]
         if self.init_std is None:
-            self.init_std = (cfg["ppo"]["actor"]["distribution_cfg"]["init_std"] if init_std_key == "init_std"
-                             else cfg["action_std"])
+            self.init_std = init_std
         for name in ("pose_latency_range_s", "control_latency_range_s"):
             recorded = cfg["env"]["randomisation"].get(name)
             if getattr(self, name) is None and recorded is not None:
@@ -262,11 +261,11 @@ def _tuples(recorded: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()}
 
 
-def init_actor_from_controller(runner, env: WbcEnv, controller_dir: str | Path) -> dict:
+def init_actor_from_controller(runner, env: WbcEnv, controller_dir: str | Path) -> None:
     """Warm start: a new run's actor takes an exported controller's weights (its MLP, and its observation
     normaliser where it has one; the action noise is the run's init_std), for training on with other knobs
     where only the controller is at hand (checkpoints are not committed: a lost run goes on from the default).
-    The critic starts anew (train's critic_warmup_iterations). Returns the controller's metadata."""
+    The critic starts anew (train's critic_warmup_iterations)."""
     from umi_wbc.controller import load_controller
     from umi_wbc.obs import LayoutMismatch
 
@@ -280,7 +279,6 @@ def init_actor_from_controller(runner, env: WbcEnv, controller_dir: str | Path) 
     if missing or unexpected:
         raise LayoutMismatch(f"{controller_dir}/controller.pt does not fit this run's actor (missing {missing}, "
                              f"unexpected {unexpected}): it was trained with another network")
-    return controller.metadata
 
 
 def _controller_metadata(controller_dir: str | Path) -> dict:
@@ -462,6 +460,16 @@ def _learn_in_chunks(runner, train_cfg: dict, iterations: int, warmup_iterations
     return done
 
 
+def checkpoint_iteration(path: str | Path) -> int:
+    """The iteration an rsl-rl checkpoint (model_<it>.pt) was saved after."""
+    return int(Path(path).stem.split("_")[-1])
+
+
+def run_checkpoints(run_dir: str | Path) -> list[Path]:
+    """A run's rsl-rl checkpoints, in iteration order (not the names' order: model_1000 < model_950)."""
+    return sorted(Path(run_dir).glob("model_*.pt"), key=checkpoint_iteration)
+
+
 def metrics_wall_s(run_dir: Path, last_it: int) -> float | None:
     """Training time to the end of iteration ``last_it`` from a run's metrics.jsonl (curves.read_metrics): each
     process's rows count their time from its own start (a resumed chunk's clock starts again), so the time is
@@ -499,7 +507,7 @@ def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str 
     env = make_env(trajectories or config["trajectories"], config["variant"], 2, device, config["seed"])
     runner = OnPolicyRunner(env, config["ppo"], log_dir=None, device=device)
     runner.load(str(checkpoint), map_location=device)  # a GPU run's checkpoint exports on a CPU machine too
-    done = int(Path(checkpoint).stem.split("_")[-1]) + 1
+    done = checkpoint_iteration(checkpoint) + 1
     steps_per_iteration = config["ppo"]["num_steps_per_env"] * config["num_envs"]
     env_steps, wall_s = done * steps_per_iteration, metrics_wall_s(run_dir, done - 1)
     warm = config.get("warm_start")

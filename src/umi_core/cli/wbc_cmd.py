@@ -148,8 +148,10 @@ def export(
     """Export a run's checkpoint as a controller (TorchScript + ONNX + metadata), e.g. a GPU run's on a CPU."""
     if not (run / "config.json").is_file():
         fail(f"{run} holds no config.json: give a run directory that umi wbc train wrote")
+    from umi_wbc.train.train import export_checkpoint, run_checkpoints
+
     if checkpoint is None:
-        found = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
+        found = run_checkpoints(run)
         if not found:
             fail(f"{run} holds no model_<it>.pt checkpoint: train first, or give --checkpoint")
         checkpoint = found[-1]
@@ -159,8 +161,6 @@ def export(
     if trajectories is None and not run_set.is_file():
         fail(f"the run's trajectories {run_set} are not on this machine: give a copy (or a set of the same kind) "
              "with --trajectories")
-    from umi_wbc.train.train import export_checkpoint
-
     path = export_checkpoint(run, checkpoint, out, trajectories=trajectories)
     meta = json.loads((path / "controller.json").read_text())
     wall = "" if meta["train_wall_s"] is None else f", trained {meta['train_wall_s']:.0f} s"
