@@ -36,6 +36,23 @@ def env(toss_file):
     return WbcEnv(cfg, TrajectorySet.load(toss_file).pack_torch("cpu"), device="cpu")
 
 
+def test_a_reset_can_choose_each_envs_trajectory(env):
+    """umi wbc eval covers its set in order (episode i on trajectory i): reset_all takes each env's trajectory,
+    and the targets the envs see are that trajectory's."""
+    ahead_s = torch.tensor([0.0, 1.0, 2.0, 3.0])
+    env.reset_all(torch.tensor([1, 1]))
+    assert env.traj_id.tolist() == [1, 1]
+    same = env.target_pos_at_m(ahead_s)
+    torch.testing.assert_close(same[0], same[1])  # one trajectory, task frames at their reset (identity)
+    env.reset_all(torch.tensor([2, 1]))
+    assert env.traj_id.tolist() == [2, 1]
+    other = env.target_pos_at_m(ahead_s)
+    torch.testing.assert_close(other[1], same[1])
+    assert (other[0] - same[0]).norm(dim=-1).max() > 0.01  # another toss
+    env.reset_all()
+    assert env.traj_id.min() >= 0 and env.traj_id.max() < 3  # random draws again
+
+
 def test_env_observations_and_timing(env):
     obs = env.get_observations()
     assert obs["actor"].shape == (2, 132) and torch.isfinite(obs["critic"]).all()

@@ -438,9 +438,13 @@ class WbcEnv(VecEnv):
         self.reset_all()
 
     # --- resets, randomisation, perturbations ------------------------------------------------------------
-    def reset_all(self) -> None:
+    def reset_all(self, traj_ids: torch.Tensor | None = None) -> None:
+        """Every env starts again; ``traj_ids`` (N,): the trajectory each one follows, instead of a random draw
+        (an evaluation that covers its set in order, each trajectory once)."""
         every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         self._reset(every)
+        if traj_ids is not None:
+            self.traj_id.copy_(traj_ids)
         self._step1()
         self._after_step1(every)
 

@@ -74,6 +74,9 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     generator = trajset.meta.get("generator")
     generator = generator if isinstance(generator, dict) else None
     env = WbcEnv(cfg, trajset.pack_torch(device), device=device)
+    # Episode i follows trajectory i (cycling where there are more episodes than trajectories): 500 episodes on
+    # 500 held-out tosses cover each once, where random draws would leave about a third of them out.
+    env.reset_all(torch.arange(episodes, device=env.device) % len(trajset))
     segments = _segments(trajset, env.device)
     if segments is not None:
         seg_labels, set_event_times_s = segments
@@ -182,6 +185,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
                     "err_share_pct": float(e / orn_sum.sum().clamp(min=1e-12) * 100.0)}
             for label, e, c in zip(seg_labels, seg_orn.tolist(), seg_steps.tolist(), strict=True)},
         "episodes": episodes,
+        "trajectory_order": "in turn",  # episode i on trajectory i mod the set's size (before: random draws)
         "randomised": randomise,
         "action_noise_std": action_noise_std,
         "episode_s": episode_s,
