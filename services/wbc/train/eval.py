@@ -75,7 +75,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     generator = generator if isinstance(generator, dict) else None
     env = WbcEnv(cfg, trajset.pack_torch(device), device=device)
     # Episode i follows trajectory i (cycling where there are more episodes than trajectories): 500 episodes on
-    # 500 held-out tosses cover each once, where random draws would leave about a third of them out.
+    # 500 held-out tosses cover each once, where random draws would leave 37 % of them out.
     env.reset_all(torch.arange(episodes, device=env.device) % len(trajset))
     segments = _segments(trajset, env.device)
     if segments is not None:
