@@ -640,8 +640,10 @@ def test_a_runs_checkpoint_exports_from_the_cli_with_its_training_and_the_eval_r
 
     run = tmp_path / "run"
     first = train(toss_file, run, iterations=1, num_envs=2, device="cpu", num_steps_per_env=4)
-    second = train(toss_file, run, iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
+    # The second chunk on more envs (as a run continued on another machine may be): the steps count each chunk's.
+    second = train(toss_file, run, iterations=1, num_envs=3, device="cpu", num_steps_per_env=4,
                    resume=run / "model_0.pt")
+    assert second["env_steps"] == 1 * 4 * 2 + 1 * 4 * 3
     # The run's set is elsewhere on this machine (as a GPU run's /tmp path is): refused, then given.
     moved = tmp_path / "moved.npz"
     toss_file.rename(moved)
@@ -654,7 +656,7 @@ def test_a_runs_checkpoint_exports_from_the_cli_with_its_training_and_the_eval_r
     assert out.returncode == 0, out.stderr
     meta = json.loads((tmp_path / "ctrl" / "controller.json").read_text())
     assert meta["iterations"] == 2 and meta["checkpoint"].endswith("model_1.pt")  # the last one by default
-    assert meta["env_steps"] == 2 * 4 * 2 and meta["trajectories"] == str(toss_file)  # the run's own set
+    assert meta["env_steps"] == second["env_steps"] and meta["trajectories"] == str(toss_file)  # the run's own set
     assert meta["train_wall_s"] == pytest.approx(first["wall_s"] + second["wall_s"], rel=0.2, abs=0.5)
     ev = umi_cli("wbc", "eval", "-c", str(tmp_path / "ctrl"), "-t", str(toss_file), "--episodes", "2",
                  "--seconds", "0.2", "--json", timeout_s=300)

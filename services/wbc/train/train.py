@@ -138,6 +138,9 @@ class _IterationLog:
         self.process_start_unix_s = round(time.time(), 3)
         self.rank = rank or dist.Rank()
         self.done, self.total, self.collect_s = 0, total, 0.0
+        # The run's env steps before this process's first iteration and per iteration (train() sets them once the
+        # run's start is known): each row carries the whole run's count, right across chunks of other sizes.
+        self.env_steps_before, self.steps_per_iteration = 0, 0
         self.file = path.open("a") if path is not None else None  # rank 0's alone
         self._log = runner.logger.log
         runner.logger.log = self
@@ -155,6 +158,7 @@ class _IterationLog:
         row = {
             "it": kwargs["it"], "wall_s": round(time.perf_counter() - self.t0, 3),
             "process_start_unix_s": self.process_start_unix_s,
+            "env_steps": self.env_steps_before + self.done * self.steps_per_iteration,
             "collect_s": round(kwargs["collect_time"], 4), "learn_s": round(kwargs["learn_time"], 4),
             "mean_reward": statistics.mean(lg.rewbuffer) if lg.rewbuffer else None,
             "mean_episode_s": statistics.mean(lg.lenbuffer) * env.dt if lg.lenbuffer else None,
@@ -308,6 +312,19 @@ def _set_actor_frozen(runner, frozen: bool, learning_rate: float) -> None:
             group["lr"] = learning_rate
 
 
+def _env_steps_before(first_it: int, steps_per_iteration: int, resume: str | Path | None,
+                      warm_start: dict | None) -> int:
+    """The run's env steps before iteration ``first_it``: a warm start's controller's; a resumed run's, from its
+    metrics rows (chunks may have run other numbers of envs or GPUs), or, in files from before rows carried
+    them, as if every chunk had this one's size."""
+    if warm_start is not None:
+        return warm_start["env_steps"]
+    if resume is None:
+        return 0
+    recorded = metrics_env_steps(Path(resume).parent, first_it - 1)
+    return first_it * steps_per_iteration if recorded is None else recorded
+
+
 def _earlier_wall_s(resume: str | Path | None) -> float | None:
     """The training time of the chunks before a resumed one (their train_result.json beside the checkpoint), so
     that a controller trained in chunks records the whole of it; 0 for a new run, None where it was not recorded."""
@@ -392,6 +409,10 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     if init_from is not None:
         init_actor_from_controller(runner, env, init_from)
         runner.current_learning_iteration = warm_start["iterations"]  # its checkpoints and rows count on
+    steps_per_iteration = num_steps_per_env * local_envs * rank.world_size
+    log.steps_per_iteration = steps_per_iteration
+    log.env_steps_before = _env_steps_before(runner.current_learning_iteration, steps_per_iteration, resume,
+                                             warm_start)
     t0 = time.perf_counter()
     done = _learn_in_chunks(runner, train_cfg, iterations, critic_warmup_iterations,
                             None if max_wall_s is None else t_call + max_wall_s, device, rank)
@@ -403,12 +424,10 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     total_wall_s = None if earlier_wall_s is None else earlier_wall_s + wall_s
     digests = dist.compare_weights([runner.alg.actor, runner.alg.critic], rank)
     total_iterations = runner.current_learning_iteration
-    steps_per_iteration = num_steps_per_env * local_envs * rank.world_size
     # env_steps: the whole run's (a resumed run's earlier iterations included, a warm start's controller's;
     # what the controller was trained with); the rates: this process's iterations.
     this_run_steps = done * steps_per_iteration
-    env_steps = (total_iterations * steps_per_iteration if warm_start is None
-                 else warm_start["env_steps"] + this_run_steps)
+    env_steps = log.env_steps_before + this_run_steps
     result = {"out_dir": str(out_dir), "variant": variant, "iterations": total_iterations, "this_run_iterations": done,
               "wall_s": wall_s, "total_wall_s": total_wall_s, "env_steps": env_steps,
               "this_run_env_steps": this_run_steps,
@@ -495,6 +514,19 @@ def metrics_wall_s(run_dir: Path, last_it: int) -> float | None:
     return total + run_s if any(r["it"] == last_it for r in rows) else None
 
 
+def metrics_env_steps(run_dir: Path, last_it: int) -> int | None:
+    """The run's env steps to the end of iteration ``last_it``, as its metrics.jsonl's row of that iteration
+    counts them; None where the rows do not reach it or do not carry them (files from before they did)."""
+    from umi_wbc.train.curves import read_metrics
+
+    try:
+        rows = read_metrics(run_dir)
+    except FileNotFoundError:
+        return None
+    steps = [row["env_steps"] for row in rows if row["it"] == last_it and "env_steps" in row]
+    return steps[-1] if steps else None
+
+
 def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path, device: str = "cpu",
                       trajectories: str | Path | None = None) -> Path:
     """Export a checkpoint of a run (an intermediate one, or a run's last that a killed job did not export) as a
@@ -509,10 +541,12 @@ def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str 
     runner.load(str(checkpoint), map_location=device)  # a GPU run's checkpoint exports on a CPU machine too
     done = checkpoint_iteration(checkpoint) + 1
     steps_per_iteration = config["ppo"]["num_steps_per_env"] * config["num_envs"]
-    env_steps, wall_s = done * steps_per_iteration, metrics_wall_s(run_dir, done - 1)
+    env_steps, wall_s = metrics_env_steps(run_dir, done - 1), metrics_wall_s(run_dir, done - 1)
     warm = config.get("warm_start")
-    if warm is not None:  # a warm start's rows and steps are its own: the controller's come first
-        env_steps = warm["env_steps"] + (done - warm["iterations"]) * steps_per_iteration
+    if env_steps is None:  # rows from before they counted steps: as if every chunk had the last one's size
+        env_steps = (done * steps_per_iteration if warm is None
+                     else warm["env_steps"] + (done - warm["iterations"]) * steps_per_iteration)
+    if warm is not None:  # a warm start's rows time its own iterations: the controller's training comes first
         wall_s = None if wall_s is None or warm["train_wall_s"] is None else warm["train_wall_s"] + wall_s
     return export_controller(runner, env, Path(out_dir), variant=config["variant"], iterations=done,
                              trajectories=config["trajectories"], checkpoint=str(checkpoint), env_steps=env_steps,
