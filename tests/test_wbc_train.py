@@ -667,6 +667,20 @@ def test_a_runs_checkpoint_exports_from_the_cli_with_its_training_and_the_eval_r
     assert umi_cli("wbc", "export", str(tmp_path / "nowhere"), timeout_s=60).returncode != 0
 
 
+def test_a_run_whose_rows_predate_their_env_steps_resumes_from_its_last_chunks_record(toss_file, tmp_path):
+    from umi_wbc.train.train import train
+
+    run = tmp_path / "run"
+    first = train(toss_file, run, iterations=1, num_envs=3, device="cpu", num_steps_per_env=4)
+    # The rows as they were before they carried env_steps (the runs of 2026-12-24 and earlier).
+    rows = [json.loads(r) for r in (run / "metrics.jsonl").read_text().splitlines()]
+    (run / "metrics.jsonl").write_text("".join(json.dumps({k: v for k, v in r.items() if k != "env_steps"}) + "\n"
+                                               for r in rows))
+    second = train(toss_file, run, iterations=1, num_envs=2, device="cpu", num_steps_per_env=4,
+                   resume=run / "model_0.pt")
+    assert first["env_steps"] == 1 * 4 * 3 and second["env_steps"] == first["env_steps"] + 1 * 4 * 2
+
+
 DEFAULT_CONTROLLER = Path(__file__).resolve().parents[1] / "services" / "wbc" / "controllers" / "default"
 
 

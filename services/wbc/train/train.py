@@ -316,12 +316,15 @@ def _env_steps_before(first_it: int, steps_per_iteration: int, resume: str | Pat
                       warm_start: dict | None) -> int:
     """The run's env steps before iteration ``first_it``: a warm start's controller's; a resumed run's, from its
     metrics rows (chunks may have run other numbers of envs or GPUs), or, in files from before rows carried
-    them, as if every chunk had this one's size."""
+    them, from the train_result.json of a chunk that ended there, else as if every chunk had this one's size."""
     if warm_start is not None:
         return warm_start["env_steps"]
     if resume is None:
         return 0
     recorded = metrics_env_steps(Path(resume).parent, first_it - 1)
+    if recorded is None and (result := Path(resume).parent / "train_result.json").exists():
+        earlier = json.loads(result.read_text())
+        recorded = earlier.get("env_steps") if earlier.get("iterations") == first_it else None
     return first_it * steps_per_iteration if recorded is None else recorded
 
 
