@@ -312,22 +312,6 @@ def _set_actor_frozen(runner, frozen: bool, learning_rate: float) -> None:
             group["lr"] = learning_rate
 
 
-def _env_steps_before(first_it: int, steps_per_iteration: int, resume: str | Path | None,
-                      warm_start: dict | None) -> int:
-    """The run's env steps before iteration ``first_it``: a warm start's controller's; a resumed run's, from its
-    metrics rows (chunks may have run other numbers of envs or GPUs), or, in files from before rows carried
-    them, from the train_result.json of a chunk that ended there, else as if every chunk had this one's size."""
-    if warm_start is not None:
-        return warm_start["env_steps"]
-    if resume is None:
-        return 0
-    recorded = metrics_env_steps(Path(resume).parent, first_it - 1)
-    if recorded is None and (result := Path(resume).parent / "train_result.json").exists():
-        earlier = json.loads(result.read_text())
-        recorded = earlier.get("env_steps") if earlier.get("iterations") == first_it else None
-    return first_it * steps_per_iteration if recorded is None else recorded
-
-
 def _earlier_wall_s(resume: str | Path | None) -> float | None:
     """The training time of the chunks before a resumed one (their train_result.json beside the checkpoint), so
     that a controller trained in chunks records the whole of it; 0 for a new run, None where it was not recorded."""
@@ -414,8 +398,9 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         runner.current_learning_iteration = warm_start["iterations"]  # its checkpoints and rows count on
     steps_per_iteration = num_steps_per_env * local_envs * rank.world_size
     log.steps_per_iteration = steps_per_iteration
-    log.env_steps_before = _env_steps_before(runner.current_learning_iteration, steps_per_iteration, resume,
-                                             warm_start)
+    # Before this process's first iteration: a resumed run's (as its files count them), a warm start's controller's.
+    log.env_steps_before = (run_env_steps(Path(resume).parent, runner.current_learning_iteration, steps_per_iteration)
+                            if resume is not None else 0 if warm_start is None else warm_start["env_steps"])
     t0 = time.perf_counter()
     done = _learn_in_chunks(runner, train_cfg, iterations, critic_warmup_iterations,
                             None if max_wall_s is None else t_call + max_wall_s, device, rank)
@@ -517,17 +502,27 @@ def metrics_wall_s(run_dir: Path, last_it: int) -> float | None:
     return total + run_s if any(r["it"] == last_it for r in rows) else None
 
 
-def metrics_env_steps(run_dir: Path, last_it: int) -> int | None:
-    """The run's env steps to the end of iteration ``last_it``, as its metrics.jsonl's row of that iteration
-    counts them; None where the rows do not reach it or do not carry them (files from before they did)."""
+def run_env_steps(run_dir: Path, done: int, steps_per_iteration: int, warm_start: dict | None = None) -> int:
+    """A run's env steps in its first ``done`` iterations: its metrics.jsonl's row of iteration done - 1 (each row
+    counts the whole run's, right across chunks of other numbers of envs or GPUs); in files from before rows
+    carried them, the train_result.json of a chunk that ended there; else as if every iteration since the start
+    (a warm start's controller: ``warm_start``, config.json's record) had ``steps_per_iteration``."""
     from umi_wbc.train.curves import read_metrics
 
     try:
         rows = read_metrics(run_dir)
     except FileNotFoundError:
-        return None
-    steps = [row["env_steps"] for row in rows if row["it"] == last_it and "env_steps" in row]
-    return steps[-1] if steps else None
+        rows = []
+    recorded = [row["env_steps"] for row in rows if row["it"] == done - 1 and "env_steps" in row]
+    if recorded:
+        return recorded[-1]
+    if (result := run_dir / "train_result.json").exists():
+        earlier = json.loads(result.read_text())
+        if earlier.get("iterations") == done and earlier.get("env_steps") is not None:
+            return earlier["env_steps"]
+    if warm_start is None:
+        return done * steps_per_iteration
+    return warm_start["env_steps"] + (done - warm_start["iterations"]) * steps_per_iteration
 
 
 def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path, device: str = "cpu",
@@ -543,12 +538,9 @@ def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str 
     runner = OnPolicyRunner(env, config["ppo"], log_dir=None, device=device)
     runner.load(str(checkpoint), map_location=device)  # a GPU run's checkpoint exports on a CPU machine too
     done = checkpoint_iteration(checkpoint) + 1
-    steps_per_iteration = config["ppo"]["num_steps_per_env"] * config["num_envs"]
-    env_steps, wall_s = metrics_env_steps(run_dir, done - 1), metrics_wall_s(run_dir, done - 1)
     warm = config.get("warm_start")
-    if env_steps is None:  # rows from before they counted steps: as if every chunk had the last one's size
-        env_steps = (done * steps_per_iteration if warm is None
-                     else warm["env_steps"] + (done - warm["iterations"]) * steps_per_iteration)
+    env_steps = run_env_steps(run_dir, done, config["ppo"]["num_steps_per_env"] * config["num_envs"], warm)
+    wall_s = metrics_wall_s(run_dir, done - 1)
     if warm is not None:  # a warm start's rows time its own iterations: the controller's training comes first
         wall_s = None if wall_s is None or warm["train_wall_s"] is None else warm["train_wall_s"] + wall_s
     return export_controller(runner, env, Path(out_dir), variant=config["variant"], iterations=done,
