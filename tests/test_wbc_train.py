@@ -625,6 +625,10 @@ def test_training_time_to_a_checkpoint_sums_each_processs_clock_from_the_metrics
     assert metrics_wall_s(tmp_path, 3) == pytest.approx(20.0 + 15.0)
     assert metrics_wall_s(tmp_path, 4) == pytest.approx(20.0 + 25.0)
     assert metrics_wall_s(tmp_path, 5) is None and metrics_wall_s(tmp_path / "none", 1) is None
+    # The curves' wall-clock axis (umi wbc curves --wall-clock) is the same sum, row by row.
+    from umi_wbc.train.curves import read_metrics, run_wall_s
+
+    assert run_wall_s(read_metrics(tmp_path)) == pytest.approx([10.0, 20.0, 25.0, 35.0, 45.0])
     # Rows that name their process: a resumed chunk whose first row took longer than the last row before it
     # (one-iteration chunks on a loaded machine) is still a new process.
     rows = [(0, 0.6, 100.0), (1, 0.7, 200.0), (2, 0.8, 300.0)]

@@ -31,8 +31,27 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
     return [by_it[it] for it in sorted(by_it)]
 
 
+def run_wall_s(rows: list[dict]) -> list[float]:
+    """Each row's training time since the run's start (read_metrics' rows, in order). Each process's rows count
+    their time from its own start (a resumed chunk's clock starts again), so a row's time is its own plus each
+    earlier process's last. A row names its process (``process_start_unix_s``); in files from before that, a
+    clock that goes back marks a new process (which misses a short chunk that took longer than the one before
+    it)."""
+    out, total, run_s, prev_s, prev_process = [], 0.0, 0.0, -1.0, None
+    for row in rows:
+        process = row.get("process_start_unix_s")
+        new_process = (process != prev_process) if process is not None else (row["wall_s"] < prev_s)
+        if new_process:
+            total, run_s = total + run_s, 0.0
+        prev_s = run_s = row["wall_s"]
+        prev_process = process
+        out.append(total + run_s)
+    return out
+
+
 def plot_curves(runs: dict[str, str | Path], out_png: str | Path, x: str = "it") -> Path:
-    """runs: label -> run directory; x: "it" (PPO iterations) or "wall_s"."""
+    """runs: label -> run directory; x: "it" (PPO iterations) or "wall_s" (the run's training time, summed over
+    its chunks)."""
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display on the GPU box or CI
@@ -41,8 +60,9 @@ def plot_curves(runs: dict[str, str | Path], out_png: str | Path, x: str = "it")
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.4))
     for label, run in runs.items():
         rows = read_metrics(run)
+        xs = run_wall_s(rows) if x == "wall_s" else [r[x] for r in rows]
         for ax, (key, ylabel, scale) in zip(axes, PANELS, strict=True):
-            pts = [(r[x], r[key] * scale) for r in rows if r.get(key) is not None]
+            pts = [(at, r[key] * scale) for at, r in zip(xs, rows, strict=True) if r.get(key) is not None]
             if pts:
                 ax.plot(*zip(*pts, strict=True), label=label, linewidth=1.2)
             ax.set_ylabel(ylabel)

@@ -478,28 +478,15 @@ def run_checkpoints(run_dir: str | Path) -> list[Path]:
 
 
 def metrics_wall_s(run_dir: Path, last_it: int) -> float | None:
-    """Training time to the end of iteration ``last_it`` from a run's metrics.jsonl (curves.read_metrics): each
-    process's rows count their time from its own start (a resumed chunk's clock starts again), so the time is
-    the sum of each process's last row at or before ``last_it``; None where the rows do not reach it. A row
-    names its process (``process_start_unix_s``); in files from before that, a clock that goes back marks a new
-    process (which misses a short chunk that took longer than the one before it)."""
-    from umi_wbc.train.curves import read_metrics
+    """Training time to the end of iteration ``last_it`` from a run's metrics.jsonl, summed over its processes
+    (curves.run_wall_s); None where the rows do not reach it."""
+    from umi_wbc.train.curves import read_metrics, run_wall_s
 
     try:
         rows = read_metrics(run_dir)
     except FileNotFoundError:
         return None
-    total, run_s, prev_s, prev_process = 0.0, 0.0, -1.0, None
-    for row in rows:
-        if row["it"] > last_it:
-            break
-        process = row.get("process_start_unix_s")
-        new_process = (process != prev_process) if process is not None else (row["wall_s"] < prev_s)
-        if new_process:
-            total, run_s = total + run_s, 0.0
-        prev_s = run_s = row["wall_s"]
-        prev_process = process
-    return total + run_s if any(r["it"] == last_it for r in rows) else None
+    return next((wall_s for row, wall_s in zip(rows, run_wall_s(rows), strict=True) if row["it"] == last_it), None)
 
 
 def run_env_steps(run_dir: Path, done: int, steps_per_iteration: int, warm_start: dict | None = None) -> int:
