@@ -265,7 +265,7 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert {"pos_err_cm", "orn_err_deg", "survival_pct", "power_w", "episodes"} <= set(r)
-    assert r["episodes"] == 2 and 0 <= r["survival_pct"] <= 100 and r["power_w"] > 0
+    assert r["episodes"] == 2 and 0 <= r["survival_pct"] <= 100 and r["power_w"] > 0 and r["seed"] == 1
     # --nominal: the same episodes on the nominal robot from the nominal start (no draws): other errors.
     nominal = umi_cli("wbc", "eval", "-c", str(tmp_path / "run"), "-t", str(toss_file), "--episodes", "2",
                       "--seconds", "0.3", "--nominal", "--json", timeout_s=300)

@@ -187,6 +187,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         "episodes": episodes,
         "trajectory_order": "in turn",  # episode i on trajectory i mod the set's size (before: random draws)
         "randomised": randomise,
+        "seed": seed,  # the draws (domain randomisation, start poses): another seed, other episodes of the same set
         "action_noise_std": action_noise_std,
         "episode_s": episode_s,
         "device": device,
