@@ -387,15 +387,7 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
     log = _IterationLog(runner, out_dir / "metrics.jsonl" if rank.main else None, iterations, progress, rank)
     _save_curriculum_with_checkpoints(runner, env)
     close_log_writer = _one_log_writer_for_all_chunks(runner)
-    if resume is not None:
-        infos = runner.load(str(resume), map_location=device)  # a run may continue on another device
-        runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
-        log.drop_rows_from(runner.current_learning_iteration)
-        if infos and "curriculum" in infos:
-            env.set_curriculum_state(infos["curriculum"])
-    if init_from is not None:
-        init_actor_from_controller(runner, env, init_from)
-        runner.current_learning_iteration = warm_start["iterations"]  # its checkpoints and rows count on
+    _start_from(runner, env, log, device, resume, init_from, warm_start)
     steps_per_iteration = num_steps_per_env * local_envs * rank.world_size
     log.steps_per_iteration = steps_per_iteration
     # Before this process's first iteration: a resumed run's (as its files count them), a warm start's controller's.
@@ -436,6 +428,21 @@ def train(trajectories: str | Path, out_dir: str | Path, variant: Variant = "our
         torch.cuda.synchronize()
     dist.finish(rank)
     return result
+
+
+def _start_from(runner, env: WbcEnv, log: _IterationLog, device: str, resume: str | Path | None,
+                init_from: str | Path | None, warm_start: dict | None) -> None:
+    """Where the run's first iteration starts: a resumed run's checkpoint (its weights, optimiser, curriculum;
+    its metrics rows past it dropped), or a warm start's controller (the actor; the iterations count on)."""
+    if resume is not None:
+        infos = runner.load(str(resume), map_location=device)  # a run may continue on another device
+        runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
+        log.drop_rows_from(runner.current_learning_iteration)
+        if infos and "curriculum" in infos:
+            env.set_curriculum_state(infos["curriculum"])
+    if init_from is not None:
+        init_actor_from_controller(runner, env, init_from)
+        runner.current_learning_iteration = warm_start["iterations"]  # its checkpoints and rows count on
 
 
 def _learn_in_chunks(runner, train_cfg: dict, iterations: int, warmup_iterations: int, deadline: float | None,
