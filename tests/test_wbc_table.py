@@ -46,6 +46,17 @@ def test_table_orders_rows_as_table_1_and_names_runs_of_one_variant(tmp_path):
     assert js[0]["name"] == "ours" and js[0]["pos_err_cm"] == 4.24
 
 
+def test_table_names_an_eval_file_by_its_controllers_recorded_variant(tmp_path):
+    # `umi wbc eval --json` has no top-level variant: the controller's training record ("train") names it.
+    (tmp_path / "eval_cpu500_a.json").write_text(json.dumps({**_eval(2.34, 3.70, 98.8),
+                                                            "train": {"variant": "no_preview", "iterations": 1050}}))
+    (tmp_path / "eval_cpu500_b.json").write_text(json.dumps(_eval(2.04, 2.91, 98.6)))  # nothing recorded: its name
+    js = json.loads(umi_cli("wbc", "table", str(tmp_path / "eval_cpu500_b.json"),
+                            str(tmp_path / "eval_cpu500_a.json"), "--json").stdout)
+    assert [(r["name"], r["label"], r["iterations"]) for r in js] == [
+        ("no_preview", "(-) preview", 1050), ("eval_cpu500_b", "eval_cpu500_b", None)]
+
+
 def test_table_refuses_what_is_not_an_evaluation_in_one_sentence(tmp_path):
     (tmp_path / "notes.json").write_text("not json")
     (tmp_path / "config.json").write_text(json.dumps({"variant": "ours", "num_envs": 4096}))

@@ -38,7 +38,9 @@ def read_rows(sources: list[str | Path]) -> list[dict]:
         except ValueError as exc:
             raise TableError(f"{path} is not JSON ({exc}): give what `umi wbc eval --json` wrote") from None
         if _is_eval(data):
-            found = {data.get("variant") or (src.name if src.is_dir() else src.stem): data}
+            # wbc_job.py names its variant; `umi wbc eval --json` records the controller's training ("train").
+            recorded = data.get("train") if isinstance(data.get("train"), dict) else {}
+            found = {data.get("variant") or recorded.get("variant") or (src.name if src.is_dir() else src.stem): data}
         elif isinstance(data, dict) and any(_is_eval(v) for v in data.values()):
             found = {k: v for k, v in data.items() if _is_eval(v)}
         else:
