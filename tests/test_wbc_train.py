@@ -319,6 +319,9 @@ def test_eval_of_an_exported_controller_prints_the_issue_keys(toss_file, tmp_pat
     noisy = evaluate(tmp_path / "run", toss_file, episodes=4, episode_s=3.0, action_noise_std=2.0)
     fallen = noisy["fallen_episodes"]
     assert noisy["survival_pct"] == 0.0 and [f["episode"] for f in fallen] == [0, 1, 2, 3]
+    # Each with the body whose contact ended it: one that survival does not allow (a fall, not a NaN reset).
+    allowed = load_spec().survival_allowed_bodies
+    assert all(isinstance(f["contact"], str) and f["contact"] not in allowed for f in fallen), fallen
     tosses = TrajectorySet.load(toss_file)
     where = {}
     for f in fallen:

@@ -93,6 +93,7 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
     power_sum = torch.zeros(episodes, device=env.device)
     steps = torch.zeros(episodes, device=env.device)
     fell_at_step = torch.full((episodes,), -1, dtype=torch.long, device=env.device)  # -1: survived
+    fell_body = torch.full((episodes,), -1, dtype=torch.long, device=env.device)  # -1: no counted contact
     episode_traj = env.traj_id.clone()  # each episode's trajectory (a reset after a fall draws another)
     bias_sum = torch.zeros(3, device=env.device)
     bands = torch.tensor(TARGET_SPEED_BANDS_MPS, device=env.device)
@@ -135,10 +136,15 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
             seg_steps.index_add_(0, seg, alive.float())
         # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
         was_alive = alive.clone()
-        alive &= ~((env.step_contact_force_n > cfg.termination_force_n) & counted).any(-1)
+        over = (env.step_contact_force_n > cfg.termination_force_n) & counted
+        alive &= ~over.any(-1)
         if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
             alive &= ~dones
-        fell_at_step = torch.where(was_alive & ~alive, k, fell_at_step)
+        ended = was_alive & ~alive
+        fell_at_step = torch.where(ended, k, fell_at_step)
+        # The body whose contact ended it: the strongest counted one over the threshold (-1: none, a NaN reset).
+        strongest = torch.where(over, env.step_contact_force_n, -1.0).argmax(-1)
+        fell_body = torch.where(ended, torch.where(over.any(-1), strongest, -1), fell_body)
         if progress is not None:
             progress(k + 1, env.max_episode_length)
     n = steps.sum().clamp(min=1)
@@ -175,10 +181,12 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         # How many episodes stopped surviving in each part (a fall, a NaN reset): where survival is lost.
         "falls_by_segment": None if segments is None else {
             label: int(f) for label, f in zip(seg_labels, seg_falls.tolist(), strict=True)},
-        # Each episode that did not survive: its trajectory (index in the set) and when, s into the episode.
-        "fallen_episodes": [{"episode": i, "trajectory": j, "at_s": round((k + 1) * env.dt, 3)}
-                            for i, (j, k) in enumerate(zip(episode_traj.tolist(), fell_at_step.tolist(),
-                                                           strict=True)) if k >= 0],
+        # Each episode that did not survive: its trajectory (index in the set), when (s into the episode) and the
+        # body whose contact ended it (None: no counted contact, e.g. a NaN reset).
+        "fallen_episodes": [{"episode": i, "trajectory": j, "at_s": round((k + 1) * env.dt, 3),
+                             "contact": env.model.contact_bodies[b] if b >= 0 else None}
+                            for i, (j, k, b) in enumerate(zip(episode_traj.tolist(), fell_at_step.tolist(),
+                                                              fell_body.tolist(), strict=True)) if k >= 0],
         # The same parts' orientation error (their shares of the steps are the ones above).
         "orn_err_deg_by_segment": None if segments is None else {
             label: {"orn_err_deg": math.degrees(e / c) if c > 0 else None,
