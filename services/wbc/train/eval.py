@@ -137,14 +137,15 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         # Nothing in this loop waits for the device (no boolean index, no tensor from host data), as in the env.
         was_alive = alive.clone()
         over = (env.step_contact_force_n > cfg.termination_force_n) & counted
-        alive &= ~over.any(-1)
+        touched = over.any(-1)
+        alive &= ~touched
         if k < env.max_episode_length - 1:  # an env done before the last step (terminal, a NaN reset) did not survive
             alive &= ~dones
         ended = was_alive & ~alive
         fell_at_step = torch.where(ended, k, fell_at_step)
         # The body whose contact ended it: the strongest counted one over the threshold (-1: none, a NaN reset).
         strongest = torch.where(over, env.step_contact_force_n, -1.0).argmax(-1)
-        fell_body = torch.where(ended, torch.where(over.any(-1), strongest, -1), fell_body)
+        fell_body = torch.where(ended, torch.where(touched, strongest, -1), fell_body)
         if progress is not None:
             progress(k + 1, env.max_episode_length)
     n = steps.sum().clamp(min=1)
