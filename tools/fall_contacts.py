@@ -3,12 +3,12 @@
     .venv/bin/python tools/fall_contacts.py CONTROLLER TRAJECTORIES --episodes 500 --seed 2 --episode 474 \
         --at-s 2.24 [--steps-before 6]
 
-Reruns `umi wbc eval`'s own loop (umi_wbc.train.eval.evaluate: the same draws for the same episodes and seed)
-and, for the ``steps_before`` control steps up to (not including) the one at ``at_s`` (an entry of its
-``fallen_episodes``), prints that episode's geom contacts (both bodies, penetration), the contact forces of the
-bodies survival counts or allows, and the base pose (position, quaternion w x y z). It stops there. The step
-that ends the episode is not shown: the env resets an ended episode within that same step, so its state is
-already the next episode's (docs/wbc.md, "From scratch in fifteen minutes").
+Reruns `umi wbc eval`'s own loop (umi_wbc.train.eval.evaluate with an on_step look: the same draws for the
+same episodes and seed) and, for the ``steps_before`` control steps up to (not including) the one at ``at_s``
+(an entry of its ``fallen_episodes``), prints that episode's geom contacts (both bodies, penetration), the
+contact forces of the bodies survival counts or allows, and the base pose (position, quaternion w x y z). It
+stops there. The step that ends the episode is not shown: the env resets an ended episode within that same
+step, so its state is already the next episode's (docs/wbc.md, "From scratch in fifteen minutes").
 """
 
 from __future__ import annotations
@@ -22,6 +22,21 @@ class _Stop(Exception):
     pass
 
 
+def _print_world(env, w: int, step: int) -> None:
+    mjm = env.model.mj
+    n = int(env.d.nacon.numpy()[0])
+    geoms, worlds = env.d.contact.geom.numpy()[:n], env.d.contact.worldid.numpy()[:n]
+    dists = env.d.contact.dist.numpy()[:n]
+    print(f"step {step} ({step * env.dt:.2f} s): base pos {env.qpos[w, :3].numpy().round(3)} m, "
+          f"quat {env.qpos[w, 3:7].numpy().round(3)}")
+    for (g1, g2), dist in zip(geoms[worlds == w], dists[worlds == w], strict=True):
+        b1, b2 = mjm.body(mjm.geom_bodyid[g1]).name, mjm.body(mjm.geom_bodyid[g2]).name
+        print(f"  {mjm.geom(g1).name or g1} ({b1}) - {mjm.geom(g2).name or g2} ({b2}): {dist * 1000:.1f} mm")
+    forces = {b: round(float(f), 1) for b, f in zip(env.model.contact_bodies, env.step_contact_force_n[w].tolist(),
+                                                    strict=True) if f > 1.0}
+    print(f"  contact forces N: {forces}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("controller")
@@ -33,43 +48,20 @@ def main() -> None:
     p.add_argument("--steps-before", type=int, default=6)
     args = p.parse_args()
     world = args.episode
-    base_env = evaluation.WbcEnv
 
-    class ProbedEnv(base_env):
-        steps_done = 0
+    def look(k: int, env) -> None:
+        step = k + 1  # env steps done
+        last = round(args.at_s / env.dt) - 1  # the step before the one at at_s
+        if step >= last - args.steps_before + 1:
+            _print_world(env, world, step)
+        if step >= last:
+            raise _Stop
 
-        def step(self, action):
-            out = super().step(action)
-            ProbedEnv.steps_done += 1
-            last = round(args.at_s / self.dt) - 1  # the step before the one at at_s
-            if ProbedEnv.steps_done >= last - args.steps_before + 1:
-                self._print_world(world, ProbedEnv.steps_done)
-            if ProbedEnv.steps_done >= last:
-                raise _Stop
-            return out
-
-        def _print_world(self, w: int, step: int) -> None:
-            mjm = self.model.mj
-            n = int(self.d.nacon.numpy()[0])
-            geoms, worlds = self.d.contact.geom.numpy()[:n], self.d.contact.worldid.numpy()[:n]
-            dists = self.d.contact.dist.numpy()[:n]
-            print(f"step {step} ({step * self.dt:.2f} s): base pos {self.qpos[w, :3].numpy().round(3)} m, "
-                  f"quat {self.qpos[w, 3:7].numpy().round(3)}")
-            for (g1, g2), dist in zip(geoms[worlds == w], dists[worlds == w], strict=True):
-                b1, b2 = mjm.body(mjm.geom_bodyid[g1]).name, mjm.body(mjm.geom_bodyid[g2]).name
-                print(f"  {mjm.geom(g1).name or g1} ({b1}) - {mjm.geom(g2).name or g2} ({b2}): {dist * 1000:.1f} mm")
-            forces = {b: round(float(f), 1) for b, f in zip(self.model.contact_bodies,
-                                                            self.step_contact_force_n[w].tolist(), strict=True)
-                      if f > 1.0}
-            print(f"  contact forces N: {forces}")
-
-    evaluation.WbcEnv = ProbedEnv
     try:
-        evaluation.evaluate(args.controller, args.trajectories, episodes=args.episodes, seed=args.seed)
+        evaluation.evaluate(args.controller, args.trajectories, episodes=args.episodes, seed=args.seed,
+                            on_step=look)
     except _Stop:
         return
-    finally:
-        evaluation.WbcEnv = base_env
     raise SystemExit(f"episode {args.episode} has no step at {args.at_s} s: give an at_s of its fallen_episodes")
 
 

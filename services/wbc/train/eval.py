@@ -59,12 +59,14 @@ TRAIN_PROVENANCE = ("variant", "iterations", "env_steps", "train_wall_s", "traje
 
 def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int = 500, device: str = "cpu",
              seed: int = 1, episode_s: float = 17.0, randomise: bool = True, progress=None,
-             action_noise_std: float = 0.0) -> dict:
+             action_noise_std: float = 0.0, on_step=None) -> dict:
     """``randomise=False``: the nominal robot from the nominal start (no domain randomisation, no initial noise):
     the controller's own precision, without what drawn gains, masses, friction and start poses add.
     ``action_noise_std``: Gaussian noise of this std (in action units, before the action scale) added to every
     action, as PPO's rollouts sample it: the controller as it was trained, not as it is deployed (its mean);
-    a run's last std is ``action_std`` in its metrics.jsonl (one value for all joints here)."""
+    a run's last std is ``action_std`` in its metrics.jsonl (one value for all joints here).
+    ``on_step(k, env)``: called after each env step k (from 0), for a look at the env's state
+    (tools/fall_contacts.py)."""
     spec = load_spec()
     ctrl = load_controller(controller_dir, spec)
     policy = ctrl.policy.to(device)
@@ -111,6 +113,8 @@ def evaluate(controller_dir: str | Path, trajectories: str | Path, episodes: int
         if action_noise_std > 0.0:
             action = action + action_noise_std * torch.randn(action.shape, generator=noise, device=env.device)
         obs, _, dones, _ = env.step(action.clone())
+        if on_step is not None:
+            on_step(k, env)
         pos_sum += torch.where(alive, env.step_pos_err_m, 0.0)
         orn_sum += torch.where(alive, env.step_orn_err_rad, 0.0)
         power_sum += torch.where(alive, (env.ctrl.abs() * kt).sum(-1) * spec.power_voltage_v, 0.0)
